@@ -1,0 +1,66 @@
+"""The single ``alp`` command. Each stage adds its own subcommands.
+
+Subcommand modules expose ``add_commands(subparsers)``; each parser sets
+``func(args) -> int``. Errors that users cause (bad config key, unknown map, missing
+file) are printed as one line and exit with status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# Modules that contribute subcommands; a plain list says what runs.
+COMMAND_MODULES = [
+    "alp.envs.commands",        # collect-eval, show, show-map
+    "alp.bench",                # bench env|pretrain|finetune
+    "alp.rl.commands",          # pretrain
+    "alp.downstream.commands",  # finetune, evaluate, show-predictions
+    "alp.pipeline",             # smoke (the README's main job)
+]
+
+
+class UserError(Exception):
+    """An error in what the user asked for; printed as one line."""
+
+
+def add_scale_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scale", choices=["smoke", "cpu", "paper"], default="smoke",
+                   help="set of config values to use (default: smoke)")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. env.resolution=256x192")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="alp", description="Action-Aware Embodied Learning for Perception (ViZDoom).")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name == name:  # a stage not built yet
+                continue
+            raise
+        mod.add_commands(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from alp.config import ConfigError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except (UserError, ConfigError, FileNotFoundError) as e:
+        print(f"alp {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"alp {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

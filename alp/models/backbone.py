@@ -1,0 +1,158 @@
+"""The visual backbone ``M_repr`` shared by pretraining and the downstream models.
+
+A torchvision ResNet body (stem + layer1..4, no pooling/fc) behind the paper's 2x2
+average pool of the RGB input. Its ``state_dict`` keys are exactly torchvision's
+ResNet keys (``conv1.weight``, ``layer1.0.bn1.weight``...), so the same file loads into
+``torchvision.models.resnet*`` or into Mask R-CNN's ``backbone.body``.
+
+``width`` scales the channel counts (64 at width 1.0, as torchvision) so the smoke
+and cpu scales can use a thin ResNet with the same code; torchvision's
+``width_per_group`` only widens bottleneck interiors, so we scale the stage widths
+by building the ResNet with a patched ``inplanes`` schedule below.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+import torch.nn as nn
+import torchvision
+from torchvision.models.resnet import BasicBlock, Bottleneck, ResNet
+
+ARCHS: dict[str, tuple[type, list[int]]] = {
+    "resnet18": (BasicBlock, [2, 2, 2, 2]),
+    "resnet34": (BasicBlock, [3, 4, 6, 3]),
+    "resnet50": (Bottleneck, [3, 4, 6, 3]),
+}
+
+
+class _ScaledResNet(ResNet):
+    """torchvision's ResNet with the four stage widths multiplied by ``width``."""
+
+    def __init__(self, block, layers, width: float = 1.0, norm_layer: Callable | None = None):
+        nn.Module.__init__(self)
+        self._norm_layer = norm_layer or nn.BatchNorm2d
+        widths = [max(8, int(round(c * width))) for c in (64, 128, 256, 512)]
+        self.inplanes = widths[0]
+        self.dilation = 1
+        self.groups = 1
+        self.base_width = 64
+        self.conv1 = nn.Conv2d(3, self.inplanes, kernel_size=7, stride=2, padding=3, bias=False)
+        self.bn1 = self._norm_layer(self.inplanes)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
+        self.layer1 = self._make_layer(block, widths[0], layers[0])
+        self.layer2 = self._make_layer(block, widths[1], layers[1], stride=2)
+        self.layer3 = self._make_layer(block, widths[2], layers[2], stride=2)
+        self.layer4 = self._make_layer(block, widths[3], layers[3], stride=2)
+        self.stage_channels = [w * block.expansion for w in widths]
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(m, (nn.BatchNorm2d, nn.GroupNorm)):
+                nn.init.constant_(m.weight, 1)
+                nn.init.constant_(m.bias, 0)
+
+    def forward_stages(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """[B, 3, H, W] -> feature maps of layer1..layer4 (strides 4, 8, 16, 32)."""
+        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
+        c2 = self.layer1(x)
+        c3 = self.layer2(c2)
+        c4 = self.layer3(c3)
+        c5 = self.layer4(c4)
+        return [c2, c3, c4, c5]
+
+
+def build_resnet_body(arch: str = "resnet18", width: float = 1.0, norm: str = "bn") -> _ScaledResNet:
+    """A ResNet body with torchvision's parameter names (``fc`` removed)."""
+    if arch not in ARCHS:
+        raise ValueError(f"unknown backbone arch {arch!r}; valid: {', '.join(ARCHS)}, vit_b_16")
+    block, layers = ARCHS[arch]
+    norm_layer = None
+    if norm == "gn":
+        norm_layer = lambda c: nn.GroupNorm(min(32, c // 4) or 1, c)  # noqa: E731
+    elif norm != "bn":
+        raise ValueError(f"unknown norm {norm!r}; valid: bn, gn")
+    net = _ScaledResNet(block, layers, width=width, norm_layer=norm_layer)
+    return net
+
+
+class Backbone(nn.Module):
+    """``M_repr``: 2x2 average pool -> ResNet body -> global average pool.
+
+    Input: RGB ``[B, 3, H, W]`` float in [0, 1] (or uint8, converted here).
+    Output of ``forward``: features ``[B, features_dim]``.
+    ``forward_maps`` gives the four stage maps for dense heads (Mask R-CNN FPN, depth).
+    """
+
+    MEAN = (0.485, 0.456, 0.406)
+    STD = (0.229, 0.224, 0.225)
+
+    def __init__(self, arch: str = "resnet18", width: float = 1.0, norm: str = "bn", input_pool: bool = True):
+        super().__init__()
+        self.arch, self.width = arch, width
+        self.body = build_resnet_body(arch, width, norm)
+        self.input_pool = nn.AvgPool2d(2) if input_pool else nn.Identity()
+        self.stage_channels = list(self.body.stage_channels)
+        self.features_dim = self.stage_channels[-1]
+        self.register_buffer("mean", torch.tensor(self.MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(self.STD).view(1, 3, 1, 1), persistent=False)
+
+    def normalize(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dtype == torch.uint8:
+            x = x.float() / 255.0
+        return (x - self.mean) / self.std
+
+    def forward_maps(self, x: torch.Tensor) -> list[torch.Tensor]:
+        return self.body.forward_stages(self.input_pool(self.normalize(x)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_maps(x)[-1].mean(dim=(2, 3))  # [B, C, h, w] -> [B, C]
+
+    def export_state_dict(self) -> dict[str, torch.Tensor]:
+        """torchvision-compatible keys (``conv1.weight``, ``layer1.0...``), for ``repr.pt``."""
+        return {k: v.detach().cpu().clone() for k, v in self.body.state_dict().items()}
+
+
+def build_backbone(arch: str = "resnet18", width: float = 1.0, norm: str = "bn", input_pool: bool = True) -> nn.Module:
+    """Constructor used by every stage; ``arch`` in resnet18/34/50 or ``vit_b_16``."""
+    if arch.startswith("vit"):
+        return ViTBackbone(arch)
+    return Backbone(arch, width, norm, input_pool)
+
+
+class ViTBackbone(nn.Module):
+    """torchvision ViT encoder as ``M_repr`` (the paper's depth model uses ViT-B/16).
+
+    ``forward`` returns the class token ``[B, hidden_dim]``; ``forward_tokens`` the patch
+    tokens ``[B, N, hidden_dim]`` for a transformer decoder. The input is resized to the
+    ViT's image size because its position embeddings are fixed.
+    """
+
+    def __init__(self, arch: str = "vit_b_16", image_size: int = 224):
+        super().__init__()
+        if arch != "vit_b_16":
+            raise ValueError(f"unknown ViT arch {arch!r}; valid: vit_b_16")
+        self.arch = arch
+        self.vit = torchvision.models.vit_b_16(weights=None, image_size=image_size)
+        self.vit.heads = nn.Identity()
+        self.image_size = image_size
+        self.features_dim = self.vit.hidden_dim
+        self.stage_channels = [self.vit.hidden_dim]
+        self.register_buffer("mean", torch.tensor(Backbone.MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(Backbone.STD).view(1, 3, 1, 1), persistent=False)
+
+    def forward_tokens(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dtype == torch.uint8:
+            x = x.float() / 255.0
+        x = (x - self.mean) / self.std
+        x = nn.functional.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", align_corners=False)
+        x = self.vit._process_input(x)  # [B, 3, S, S] -> [B, N, D]
+        cls = self.vit.class_token.expand(x.shape[0], -1, -1)
+        return self.vit.encoder(torch.cat([cls, x], dim=1))  # [B, 1+N, D]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.forward_tokens(x)[:, 0]
+
+    def export_state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().cpu().clone() for k, v in self.vit.state_dict().items()}
