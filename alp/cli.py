@@ -20,10 +20,6 @@ COMMAND_MODULES = [
 ]
 
 
-class UserError(Exception):
-    """An error in what the user asked for; printed as one line."""
-
-
 def add_scale_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale", choices=["smoke", "cpu", "paper"], default="smoke",
                    help="set of config values to use (default: smoke)")
@@ -45,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from alp.config import ConfigError
+    from alp.errors import UserError
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -54,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
-    except (UserError, ConfigError, FileNotFoundError) as e:
+    except (UserError, FileNotFoundError) as e:
         print(f"alp {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -16,11 +16,13 @@ from typing import Any, Iterable
 
 import yaml
 
+from alp.errors import UserError
+
 CONFIG_DIR = Path(__file__).parent / "configs"
 SCALES = ("smoke", "cpu", "paper")
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError):
     """A bad config name, key or value; the message is one line."""
 
 
