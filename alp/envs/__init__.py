@@ -1,0 +1,14 @@
+"""Simulator backends behind a small interface: ``make_env`` and ``make_vector_env``.
+
+ViZDoom is the embedded default. Another backend (Habitat, when installed) only needs
+to provide a gymnasium env with the same observation (``{"rgb"}``), actions and
+``info`` keys (``pose``, ``scene``, ``depth``, ``instances``, ``objects``).
+"""
+from alp.envs.doom_env import ACTION_NAMES, DoomEnv, make_env  # noqa: F401
+from alp.envs.scenes import SPLITS, resolve_scene, resolve_scenes  # noqa: F401
+
+
+def make_vector_env(env_cfg: dict | None, num_envs: int, seed: int = 0, **kw):
+    from alp.envs.vector import DoomVectorEnv
+
+    return DoomVectorEnv(env_cfg or {}, num_envs=num_envs, seed=seed, **kw)

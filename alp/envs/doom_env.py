@@ -1,0 +1,165 @@
+"""The paper's agent in ViZDoom as a gymnasium environment.
+
+Actions (Discrete(3)): 0 = move forward ``forward_units`` map units (default 16, about
+0.5 m), stopped by walls; 1 = turn left 30 degrees; 2 = turn right 30 degrees.
+
+How the moves are made: the engine's thrust has momentum and friction, so a forward
+step is our own straight-line collision test on the map geometry (the player's box,
+step height and headroom, see ``geometry.py``) followed by a teleport (``warp``); turns
+use TURN_LEFT_RIGHT_DELTA, which is exact. The player never has velocity, so it never
+picks up items or crosses trigger lines, and a scene looks the same all episode.
+``warp`` takes whole map units, so the rendered position is the pose rounded to the
+nearest unit (at most 0.71 units, about 2 cm, from ``info["pose"]``).
+
+Observation: ``{"rgb": uint8 [H, W, 3]}`` only. ``info`` holds what is for labels and
+metrics and never for the policy: ``pose`` (x, y map units; heading degrees, 0 = +x,
+counter-clockwise), ``scene``, ``episode_id``, ``step``, ``blocked``; and with
+``labels`` on: ``depth`` float32 [H, W] metres (0 = invalid), ``instances`` int32
+[H, W] (0 background, object_id + 1), ``objects`` (list of dicts, see ``labels.py``).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import vizdoom as vzd
+
+from alp.envs.geometry import load_geometry
+from alp.envs.labels import MIN_BOX_SIDE, MIN_FILL, depth_metres, instance_labels
+from alp.envs.scenes import resolve_scenes
+from alp.envs.vizdoom_game import make_game
+
+FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
+ACTION_NAMES = ("forward", "left", "right")
+# ViZDoom freezes the player for the first tics of an episode (vizdoom-notes: ~7).
+FREEZE_TICS = 8
+
+
+class DoomEnv(gym.Env):
+    """One ViZDoom instance; each episode draws a scene and a random reachable pose."""
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, scenes: str | list[str] = "train", resolution: str = "160x120", labels: bool = True,
+                 max_steps: int = 512, forward_units: float = 16.0, turn_degrees: float = 30.0,
+                 min_box_side: float = MIN_BOX_SIDE, min_fill: float = MIN_FILL, seed: int | None = None):
+        self.scenes = resolve_scenes(scenes)
+        self.resolution = resolution
+        self.labels = bool(labels)
+        self.max_steps = int(max_steps)
+        self.forward_units = float(forward_units)
+        self.turn_degrees = float(turn_degrees)
+        self.min_box_side, self.min_fill = min_box_side, min_fill
+        w, h = (int(v) for v in resolution.lower().split("x"))
+        self.observation_space = gym.spaces.Dict({"rgb": gym.spaces.Box(0, 255, (h, w, 3), np.uint8)})
+        self.action_space = gym.spaces.Discrete(3)
+        self._game: vzd.DoomGame | None = None
+        self._map: str | None = None
+        self._episode = -1
+        self._np_random_seed = seed
+        if seed is not None:
+            self.reset(seed=seed)
+
+    # ---- engine ---------------------------------------------------------------------
+    def _ensure_game(self, spec) -> None:
+        if self._game is None:
+            self._game = make_game(spec, self.resolution, depth=self.labels, labels=self.labels, info=False)
+            self._map = None
+        if self._map != spec.name:
+            self._game.set_doom_map(spec.map)
+            self._map = spec.name
+        self._game.new_episode()
+        self._game.make_action([0, 0], FREEZE_TICS)
+
+    def _engine_angle(self) -> float:
+        return self._game.get_game_variable(vzd.GameVariable.ANGLE)
+
+    def _set_heading(self, heading: float) -> None:
+        # TURN_LEFT_RIGHT_DELTA is degrees per tic, + turns right (angle decreases).
+        delta = (self._engine_angle() - heading + 180.0) % 360.0 - 180.0
+        self._game.make_action([0, delta], 1)
+
+    def _warp(self, x: float, y: float) -> None:
+        self._game.send_game_command(f"warp {int(round(x))} {int(round(y))}")
+
+    def engine_pose(self) -> np.ndarray:
+        """(x, y, heading) as the engine has it (rounded position, BAM-quantised angle)."""
+        g, GV = self._game, vzd.GameVariable
+        return np.array([g.get_game_variable(GV.POSITION_X), g.get_game_variable(GV.POSITION_Y),
+                         g.get_game_variable(GV.ANGLE)])
+
+    # ---- gymnasium API --------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        rng = self.np_random
+        if "scene" in options:
+            spec = resolve_scenes([options["scene"]])[0]
+        else:
+            spec = self.scenes[int(rng.integers(len(self.scenes)))]
+        self.geometry = load_geometry(spec.name)
+        self._ensure_game(spec)
+        if "pose" in options:
+            x, y, heading = (float(v) for v in options["pose"])
+        else:
+            x, y, heading = self.geometry.sample_pose(rng)
+        self._episode += 1
+        self._step = 0
+        self._pose = np.array([x, y, heading % 360.0])
+        self._warp(x, y)
+        self._set_heading(self._pose[2])
+        return self._observe(blocked=False)
+
+    def step(self, action: int):
+        if self._game is None:
+            raise RuntimeError("call reset() before step()")
+        a = int(action)
+        blocked = False
+        if a == FORWARD:
+            x, y, blocked = self.geometry.move(self._pose[0], self._pose[1], self._pose[2], self.forward_units)
+            self._pose[:2] = (x, y)
+            self._warp(x, y)
+            self._game.make_action([0, 0], 1)
+        elif a in (TURN_LEFT, TURN_RIGHT):
+            sign = 1.0 if a == TURN_LEFT else -1.0
+            self._pose[2] = (self._pose[2] + sign * self.turn_degrees) % 360.0
+            self._game.make_action([0, -sign * self.turn_degrees], 1)
+        else:
+            raise ValueError(f"invalid action {action!r}; valid: 0 (forward), 1 (left), 2 (right)")
+        self._step += 1
+        obs, info = self._observe(blocked)
+        truncated = self._step >= self.max_steps
+        return obs, 0.0, False, truncated, info
+
+    def _observe(self, blocked: bool) -> tuple[dict, dict[str, Any]]:
+        st = self._game.get_state()
+        info: dict[str, Any] = {"pose": self._pose.copy(), "scene": self._map, "episode_id": self._episode,
+                                "step": self._step, "blocked": blocked}
+        if self.labels:
+            info["depth"] = depth_metres(st.depth_buffer)
+            info["instances"], info["objects"] = instance_labels(st.labels_buffer, st.labels, self.min_box_side,
+                                                                 self.min_fill)
+        self._last_rgb = st.screen_buffer
+        return {"rgb": st.screen_buffer}, info
+
+    def render(self):
+        return self._last_rgb
+
+    def close(self):
+        if self._game is not None:
+            self._game.close()
+            self._game = None
+
+
+def make_env(env_cfg: dict | None = None, seed: int | None = None) -> DoomEnv:
+    """A DoomEnv from the ``env:`` section of a config (keys as DoomEnv's arguments)."""
+    from alp.errors import UserError
+    import inspect
+
+    cfg = dict(env_cfg or {})
+    valid = set(inspect.signature(DoomEnv.__init__).parameters) - {"self", "seed"}
+    bad = set(cfg) - valid
+    if bad:
+        raise UserError(f"unknown env key(s) {', '.join(sorted(bad))}; valid: {', '.join(sorted(valid))}")
+    return DoomEnv(**cfg, seed=seed)

@@ -1,0 +1,312 @@
+"""Top-down map geometry of a Doom level: sectors, lines, reachability, free space.
+
+Built once per map from ViZDoom's sector and object info, then cached on disk, so the
+environment itself can run with those (slow) per-frame info buffers off.
+
+How reachability is decided (written down in docs/environment.md too):
+  * the player is a 32x32 map-unit box (radius 16) and 56 units tall, and can step up
+    at most 24 units, as in Doom;
+  * two sectors are linked across a two-sided, non-blocking line when the step up is
+    at most 24 and the opening (lowest ceiling minus highest floor) is at least 56;
+    dropping down is always allowed, so links are directed;
+  * the reachable sectors are those linked, by a directed search, from the sector of
+    the map's player start; closed doors (ceiling == floor) and lifts are therefore
+    walls, as the agent has no "use" action;
+  * a position is free when its box touches no line that would block the player at
+    that floor height (one-sided, blocking, too high a step or too low an opening).
+The free, reachable positions are rasterised on a grid of ``cell`` units; random
+starts are drawn from that grid, then re-checked exactly.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+PLAYER_RADIUS = 16.0
+PLAYER_HEIGHT = 56.0
+MAX_STEP = 24.0
+GEOMETRY_VERSION = 3
+
+
+def cache_dir() -> Path:
+    d = Path(os.environ.get("ALP_CACHE", Path.home() / ".cache" / "alp")) / "maps"
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+@dataclasses.dataclass
+class MapGeometry:
+    """Geometry of one map. Units are Doom map units (about 32 to a metre).
+
+    Attributes:
+      floors, ceilings: [S] sector heights.
+      seg: [L, 4] unique linedefs (x1, y1, x2, y2).
+      front, back: [L] sector index on each side (back = -1 for one-sided lines).
+      blocking: [L] bool, the line blocks the player whatever the heights.
+      sec_lines: [M, 5] (sector, x1, y1, x2, y2), each sector's boundary (two-sided
+        lines appear once per side); used for the point-in-sector parity test.
+      start: (x, y, heading) of the map's player start.
+      objects: list of (name, x, y) of the things at map start.
+      reachable: [S] bool.
+      grid_origin, cell, free: the free reachable grid, free[iy, ix] for the cell whose
+        centre is origin + (ix + 0.5, iy + 0.5) * cell.
+    """
+
+    scene: str
+    floors: np.ndarray
+    ceilings: np.ndarray
+    seg: np.ndarray
+    front: np.ndarray
+    back: np.ndarray
+    blocking: np.ndarray
+    sec_lines: np.ndarray
+    start: tuple[float, float, float]
+    objects: list
+    reachable: np.ndarray | None = None
+    grid_origin: tuple[float, float] = (0.0, 0.0)
+    cell: float = 16.0
+    free: np.ndarray | None = None
+
+    # ---- queries -------------------------------------------------------------------
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        xs = self.seg[:, [0, 2]]
+        ys = self.seg[:, [1, 3]]
+        return float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())
+
+    def sector_at(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+        """Sector index of each point ([N]), -1 outside every sector (parity test)."""
+        px = np.atleast_1d(np.asarray(x, dtype=np.float64))
+        py = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        sl = self.sec_lines
+        # Only lines spanning the points' y-range and reaching right of them can be crossed
+        # by the +x ray of the parity test.
+        keep = (np.minimum(sl[:, 2], sl[:, 4]) <= py.max()) & (np.maximum(sl[:, 2], sl[:, 4]) >= py.min()) & \
+               (np.maximum(sl[:, 1], sl[:, 3]) >= px.min())
+        s, x1, y1, x2, y2 = sl[keep].T
+        out = np.full(px.shape, -1, dtype=np.int64)
+        for i in range(0, len(px), 2048):  # chunks keep the [N, M] temporaries small
+            qx, qy = px[i:i + 2048, None], py[i:i + 2048, None]
+            crosses = (y1 > qy) != (y2 > qy)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                xint = x1 + (qy - y1) * (x2 - x1) / (y2 - y1)
+            hit = crosses & (qx < xint)  # [n, M]
+            counts = np.zeros((hit.shape[0], len(self.floors)), dtype=np.int64)
+            rows, cols = np.nonzero(hit)
+            np.add.at(counts, (rows, s[cols].astype(np.int64)), 1)
+            inside = counts % 2 == 1
+            # Nested sectors are holes of their parents, so at most one is odd; take
+            # the first for robustness against degenerate maps.
+            any_in = inside.any(axis=1)
+            out[i:i + 2048] = np.where(any_in, inside.argmax(axis=1), -1)
+        return out
+
+    def _line_blocks(self, lines: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """[n, k] bool: would line ``lines[k]`` block a player standing at height ``z[n]``."""
+        f, b = self.front[lines], self.back[lines]
+        two = b >= 0
+        bf = np.where(two, self.floors[np.maximum(b, 0)], np.inf)
+        bc = np.where(two, self.ceilings[np.maximum(b, 0)], -np.inf)
+        top_floor = np.maximum(self.floors[f], bf)
+        low_ceil = np.minimum(self.ceilings[f], bc)
+        static = (~two) | self.blocking[lines] | (low_ceil - top_floor < PLAYER_HEIGHT)
+        return static[None, :] | (top_floor[None, :] - z[:, None] > MAX_STEP) | (low_ceil[None, :] - z[:, None] < PLAYER_HEIGHT)
+
+    def box_hits(self, x: np.ndarray, y: np.ndarray, lines: np.ndarray, r: float = PLAYER_RADIUS) -> np.ndarray:
+        """[n, k] bool: the player's box at (x[n], y[n]) touches line ``lines[k]``."""
+        x1, y1, x2, y2 = (self.seg[lines, j][None, :] for j in range(4))
+        x, y = x[:, None], y[:, None]
+        overlap = (np.minimum(x1, x2) < x + r) & (np.maximum(x1, x2) > x - r) & \
+                  (np.minimum(y1, y2) < y + r) & (np.maximum(y1, y2) > y - r)
+        dx, dy = x2 - x1, y2 - y1
+        # Side of each box corner against the line; the box touches it when corners differ
+        # (Doom's P_BoxOnLineSide, in floating point).
+        sides = [np.sign(dx * (cy - y1) - dy * (cx - x1))
+                 for cx, cy in ((x - r, y - r), (x + r, y - r), (x - r, y + r), (x + r, y + r))]
+        s = np.stack(sides)
+        straddle = (s.min(axis=0) < 0) & (s.max(axis=0) > 0) | (s == 0).any(axis=0)
+        return overlap & straddle
+
+    def is_free(self, x, y, z=None) -> np.ndarray:
+        """[N] bool: the player box at (x, y) standing at floor height z is not blocked."""
+        x = np.atleast_1d(np.asarray(x, dtype=np.float64))
+        y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        sec = self.sector_at(x, y)
+        if z is None:
+            z = np.where(sec >= 0, self.floors[np.maximum(sec, 0)], 0.0)
+        z = np.broadcast_to(np.asarray(z, dtype=np.float64), x.shape)
+        r = PLAYER_RADIUS
+        lx0 = np.minimum(self.seg[:, 0], self.seg[:, 2]); lx1 = np.maximum(self.seg[:, 0], self.seg[:, 2])
+        ly0 = np.minimum(self.seg[:, 1], self.seg[:, 3]); ly1 = np.maximum(self.seg[:, 1], self.seg[:, 3])
+        near = np.nonzero((lx0 < x.max() + r) & (lx1 > x.min() - r) & (ly0 < y.max() + r) & (ly1 > y.min() - r))[0]
+        ok = sec >= 0
+        if len(near):
+            blocked = (self.box_hits(x, y, near) & self._line_blocks(near, z)).any(axis=1)
+            ok &= ~blocked
+        return ok
+
+    def move(self, x: float, y: float, heading_deg: float, distance: float, step: float = 2.0) -> tuple[float, float, bool]:
+        """Slide-free straight move: returns (x', y', blocked).
+
+        Advances in ``step``-unit increments (smaller than the 32-unit box, so no line is
+        jumped over) and stops at the last free position, as the engine stops the player.
+        """
+        h = np.deg2rad(heading_deg)
+        n = max(1, int(np.ceil(distance / step)))
+        t = np.linspace(0.0, distance, n + 1)[1:]
+        px, py = x + t * np.cos(h), y + t * np.sin(h)
+        # Heights change along the way (steps, drops): sample i is judged at the floor
+        # the player stood on at sample i-1.
+        secs = self.sector_at(np.concatenate([[x], px]), np.concatenate([[y], py]))
+        z = np.where(secs[:-1] >= 0, self.floors[np.maximum(secs[:-1], 0)], 0.0)
+        free = (secs[1:] >= 0) & self.is_free(px, py, z)
+        free = np.cumprod(free).astype(bool)  # stop at the first blocked sample
+        if free.all():
+            return float(px[-1]), float(py[-1]), False
+        last = int(np.argmin(free)) - 1
+        if last < 0:
+            return float(x), float(y), True
+        return float(px[last]), float(py[last]), True
+
+    def floor_at(self, x: float, y: float) -> float:
+        s = self.sector_at(x, y)[0]
+        return float(self.floors[s]) if s >= 0 else 0.0
+
+    # ---- reachability and the free grid -------------------------------------------
+    def compute_reachability(self, cell: float = 16.0) -> None:
+        n = len(self.floors)
+        links: list[list[int]] = [[] for _ in range(n)]
+        for k in np.nonzero(self.back >= 0)[0]:
+            if self.blocking[k]:
+                continue
+            a, b = int(self.front[k]), int(self.back[k])
+            opening = min(self.ceilings[a], self.ceilings[b]) - max(self.floors[a], self.floors[b])
+            if opening < PLAYER_HEIGHT:
+                continue
+            if self.floors[b] - self.floors[a] <= MAX_STEP:
+                links[a].append(b)
+            if self.floors[a] - self.floors[b] <= MAX_STEP:
+                links[b].append(a)
+        reach = np.zeros(n, dtype=bool)
+        start = int(self.sector_at(self.start[0], self.start[1])[0])
+        stack = [start] if start >= 0 else []
+        while stack:
+            s = stack.pop()
+            if reach[s]:
+                continue
+            reach[s] = True
+            stack.extend(t for t in links[s] if not reach[t])
+        self.reachable = reach
+        x0, y0, x1, y1 = self.bounds
+        self.cell = float(cell)
+        self.grid_origin = (x0, y0)
+        nx, ny = int(np.ceil((x1 - x0) / cell)), int(np.ceil((y1 - y0) / cell))
+        cx = x0 + (np.arange(nx) + 0.5) * cell
+        cy = y0 + (np.arange(ny) + 0.5) * cell
+        gx, gy = np.meshgrid(cx, cy)
+        gx, gy = gx.ravel(), gy.ravel()
+        sec = self.sector_at(gx, gy)
+        cand = np.nonzero((sec >= 0) & reach[np.maximum(sec, 0)])[0]
+        free = np.zeros(gx.shape, dtype=bool)
+        for i in range(0, len(cand), 512):
+            idx = cand[i:i + 512]
+            free[idx] = self.is_free(gx[idx], gy[idx], self.floors[sec[idx]])
+        self.free = free.reshape(ny, nx)
+
+    def cell_centres(self) -> np.ndarray:
+        """[F, 2] centres of the free reachable cells."""
+        iy, ix = np.nonzero(self.free)
+        return np.stack([self.grid_origin[0] + (ix + 0.5) * self.cell, self.grid_origin[1] + (iy + 0.5) * self.cell], 1)
+
+    def sample_pose(self, rng: np.random.Generator, max_tries: int = 1000) -> tuple[float, float, float]:
+        """A random free, reachable position (integer map units) and a heading in [0, 360)."""
+        centres = self.cell_centres()
+        if len(centres) == 0:
+            raise RuntimeError(f"{self.scene}: no free reachable cell")
+        for _ in range(max_tries):
+            cx, cy = centres[rng.integers(len(centres))]
+            # Integer positions: the engine's warp takes whole map units.
+            x = float(np.round(cx + rng.uniform(-self.cell / 2, self.cell / 2)))
+            y = float(np.round(cy + rng.uniform(-self.cell / 2, self.cell / 2)))
+            s = self.sector_at(x, y)[0]
+            if s >= 0 and self.reachable[s] and self.is_free(x, y)[0]:
+                return x, y, float(rng.uniform(0.0, 360.0))
+        raise RuntimeError(f"{self.scene}: could not sample a free pose in {max_tries} tries")
+
+    # ---- persistence ---------------------------------------------------------------
+    def to_npz(self, path: Path) -> None:
+        tmp = path.with_name(path.name + ".tmp.npz")
+        np.savez_compressed(
+            tmp, floors=self.floors, ceilings=self.ceilings, seg=self.seg, front=self.front, back=self.back,
+            blocking=self.blocking, sec_lines=self.sec_lines, start=np.array(self.start), reachable=self.reachable,
+            grid_origin=np.array(self.grid_origin), cell=np.array(self.cell), free=self.free,
+            objects=np.array(json.dumps(self.objects)), scene=np.array(self.scene))
+        os.replace(tmp, path)
+
+    @classmethod
+    def from_npz(cls, path: Path) -> "MapGeometry":
+        d = np.load(path, allow_pickle=False)
+        return cls(scene=str(d["scene"]), floors=d["floors"], ceilings=d["ceilings"], seg=d["seg"], front=d["front"],
+                   back=d["back"], blocking=d["blocking"], sec_lines=d["sec_lines"], start=tuple(d["start"].tolist()),
+                   objects=[tuple(o) for o in json.loads(str(d["objects"]))], reachable=d["reachable"],
+                   grid_origin=tuple(d["grid_origin"].tolist()), cell=float(d["cell"]), free=d["free"])
+
+
+def geometry_from_state(scene: str, state, start: tuple[float, float, float]) -> MapGeometry:
+    """Build a MapGeometry from a ViZDoom state with sectors and objects info."""
+    floors = np.array([s.floor_height for s in state.sectors], dtype=np.float64)
+    ceilings = np.array([s.ceiling_height for s in state.sectors], dtype=np.float64)
+    sec_lines, seen = [], {}
+    for si, sec in enumerate(state.sectors):
+        for ln in sec.lines:
+            sec_lines.append((si, ln.x1, ln.y1, ln.x2, ln.y2))
+            key = (min((ln.x1, ln.y1), (ln.x2, ln.y2)), max((ln.x1, ln.y1), (ln.x2, ln.y2)))
+            entry = seen.setdefault(key, [ln.x1, ln.y1, ln.x2, ln.y2, [], False])
+            if si not in entry[4]:
+                entry[4].append(si)
+            entry[5] = entry[5] or bool(ln.is_blocking)
+    seg, front, back, blocking = [], [], [], []
+    for x1, y1, x2, y2, secs, blk in seen.values():
+        seg.append((x1, y1, x2, y2))
+        front.append(secs[0])
+        back.append(secs[1] if len(secs) > 1 else -1)
+        # A line only one sector lists is one-sided: a wall.
+        blocking.append(blk and len(secs) > 1)
+    objects = [(o.name, float(o.position_x), float(o.position_y)) for o in state.objects if o.name != "DoomPlayer"]
+    return MapGeometry(scene=scene, floors=floors, ceilings=ceilings, seg=np.array(seg, dtype=np.float64),
+                       front=np.array(front), back=np.array(back), blocking=np.array(blocking, dtype=bool),
+                       sec_lines=np.array(sec_lines, dtype=np.float64), start=start, objects=objects)
+
+
+@lru_cache(maxsize=64)
+def load_geometry(scene: str) -> MapGeometry:
+    """Geometry of ``scene`` ("wad:MAP"), from the disk cache or probed with ViZDoom."""
+    from alp.envs.scenes import resolve_scene
+    from alp.envs.vizdoom_game import make_game
+
+    spec = resolve_scene(scene)
+    key = hashlib.sha1(f"{GEOMETRY_VERSION}:{spec.wad_path}:{os.path.getsize(spec.wad_path)}:{spec.map}".encode()).hexdigest()[:16]
+    path = cache_dir() / f"{spec.name.replace(':', '_')}-{key}.npz"
+    if path.exists():
+        try:
+            return MapGeometry.from_npz(path)
+        except Exception:  # a torn cache file is rebuilt, never trusted
+            path.unlink(missing_ok=True)
+    game = make_game(spec, resolution="160x120", depth=False, labels=False, info=True)
+    try:
+        game.new_episode()
+        st = game.get_state()
+        from vizdoom import GameVariable as GV
+        start = (game.get_game_variable(GV.POSITION_X), game.get_game_variable(GV.POSITION_Y), game.get_game_variable(GV.ANGLE))
+        geo = geometry_from_state(spec.name, st, start)
+    finally:
+        game.close()
+    geo.compute_reachability()
+    geo.to_npz(path)
+    return geo

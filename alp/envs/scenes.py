@@ -1,0 +1,82 @@
+"""Scene sets: the protocol's train/test splits by name, or any ``wad:MAP`` list."""
+from __future__ import annotations
+
+import dataclasses
+import os
+from functools import lru_cache
+
+from alp.errors import UserError
+
+TRAIN_MAPS = ["MAP01", "MAP02", "MAP03", "MAP04", "MAP05", "MAP06", "MAP08", "MAP09", "MAP10", "MAP12", "MAP13",
+              "MAP14", "MAP15", "MAP17", "MAP19", "MAP20", "MAP21", "MAP22", "MAP24", "MAP25", "MAP26", "MAP27",
+              "MAP28", "MAP29", "MAP32"]
+TEST_MAPS = ["MAP07", "MAP11", "MAP16", "MAP18", "MAP23"]
+DEFAULT_WAD = "freedoom2"
+SPLITS = {"train": [f"{DEFAULT_WAD}:{m}" for m in TRAIN_MAPS], "test": [f"{DEFAULT_WAD}:{m}" for m in TEST_MAPS]}
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSpec:
+    """One map: ``name`` is "wad:MAP"; ``wad_path`` the file; ``iwad`` whether it is a base game."""
+
+    name: str
+    wad_path: str
+    map: str
+    iwad: bool
+
+
+def _vizdoom_dir() -> str:
+    import vizdoom
+
+    return os.path.dirname(vizdoom.__file__)
+
+
+@lru_cache(maxsize=None)
+def wad_maps(path: str) -> tuple[str, ...]:
+    """Map lump names (MAPxx or ExMy) in a WAD, read from its directory."""
+    import re
+    import struct
+
+    try:
+        with open(path, "rb") as f:
+            magic, n, off = struct.unpack("<4sii", f.read(12))
+            if magic not in (b"IWAD", b"PWAD"):
+                raise UserError(f"{path} is not a WAD file (magic {magic!r})")
+            f.seek(off)
+            names = [f.read(16)[8:].rstrip(b"\0").decode("ascii", "replace") for _ in range(n)]
+    except (OSError, struct.error) as e:
+        raise UserError(f"cannot read WAD {path}: {e}") from None
+    return tuple(nm for nm in names if re.fullmatch(r"MAP\d\d|E\dM\d", nm))
+
+
+def _wad_path(wad: str) -> tuple[str, bool]:
+    shipped = {p[:-4]: os.path.join(_vizdoom_dir(), p) for p in os.listdir(_vizdoom_dir()) if p.endswith(".wad")}
+    if wad in shipped:
+        return shipped[wad], True
+    if os.path.isfile(wad):
+        return os.path.abspath(wad), False
+    raise UserError(f"unknown WAD {wad!r}; valid: {', '.join(sorted(shipped))} or a path to a .wad file")
+
+
+def resolve_scene(scene: str) -> SceneSpec:
+    """``"freedoom2:MAP01"`` or ``"MAP01"`` (Freedoom 2) -> SceneSpec; one-line error if unknown."""
+    wad, _, m = scene.rpartition(":")
+    wad = wad or DEFAULT_WAD
+    path, iwad = _wad_path(wad)
+    maps = wad_maps(path)
+    if m.upper() not in maps:
+        raise UserError(f"unknown map {m!r} in {wad}; valid: {', '.join(maps)}")
+    name = f"{wad}:{m.upper()}" if iwad else f"{path}:{m.upper()}"
+    return SceneSpec(name=name, wad_path=path, map=m.upper(), iwad=iwad)
+
+
+def resolve_scenes(scenes: str | list[str]) -> list[SceneSpec]:
+    """A split name (``train``, ``test``), a comma-separated string, or a list of scenes."""
+    if isinstance(scenes, str):
+        if scenes in SPLITS:
+            scenes = SPLITS[scenes]
+        else:
+            scenes = [s for s in scenes.split(",") if s]
+    if not scenes:
+        raise UserError(f"empty scene set; valid: {', '.join(SPLITS)} or a list of wad:MAP")
+    return [resolve_scene(s) for s in scenes]
