@@ -1,0 +1,122 @@
+"""Heads on top of backbone features: inverse dynamics (IDM), RND and CRL.
+
+Sizes follow the paper's appendix B: IDM projection 2-layer MLP (D -> 512 -> 512),
+prediction MLP ((k+1)*512 -> 512 -> 512 -> 3k); RND predictor/target 2-layer MLPs
+(D -> 512 -> 64); CRL projection (D -> 128 -> 128), temperature 0.07.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+def mlp(sizes: list[int]) -> nn.Sequential:
+    """Linear layers with ReLU between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class IDMHead(nn.Module):
+    """Predicts the k actions between k+1 consecutive frames: h_proj then g_IDM."""
+
+    def __init__(self, features_dim: int, k: int = 8, num_actions: int = 3,
+                 proj_hidden: int = 512, proj_dim: int = 512, pred_hidden: int = 512):
+        super().__init__()
+        self.k, self.num_actions = k, num_actions
+        self.proj = mlp([features_dim, proj_hidden, proj_dim])
+        self.pred = mlp([(k + 1) * proj_dim, pred_hidden, pred_hidden, k * num_actions])
+
+    def forward(self, window_feats: torch.Tensor) -> torch.Tensor:
+        """``[B, k+1, D]`` backbone features -> action logits ``[B, k, num_actions]``."""
+        B = window_feats.shape[0]
+        z = self.proj(window_feats)                      # [B, k+1, D] -> [B, k+1, P]
+        logits = self.pred(z.reshape(B, -1))             # [B, (k+1)*P] -> [B, k*A]
+        return logits.view(B, self.k, self.num_actions)  # chunked by every A units
+
+    def loss(self, window_feats: torch.Tensor, actions: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Cross-entropy averaged over the k steps; ``actions`` ``[B, k]`` int64."""
+        logits = self(window_feats)
+        loss = F.cross_entropy(logits.reshape(-1, self.num_actions), actions.reshape(-1))
+        acc = (logits.argmax(-1) == actions).float().mean()
+        return {"loss": loss, "accuracy": acc.detach()}
+
+
+class RNDHead(nn.Module):
+    """Random network distillation on features: frozen random target, trained predictor."""
+
+    def __init__(self, features_dim: int, hidden: int = 512, out_dim: int = 64):
+        super().__init__()
+        self.predictor = mlp([features_dim, hidden, out_dim])
+        self.target = mlp([features_dim, hidden, out_dim])
+        for p in self.target.parameters():
+            p.requires_grad_(False)
+
+    def error(self, feats: torch.Tensor) -> torch.Tensor:
+        """``[B, D]`` -> squared prediction error ``[B]`` (mean over the output dims)."""
+        with torch.no_grad():
+            target = self.target(feats)
+        return (self.predictor(feats) - target).pow(2).mean(dim=1)
+
+
+def augment(rgb: torch.Tensor, generator: torch.Generator | None = None,
+            scale: tuple[float, float] = (0.08, 1.0), ratio: tuple[float, float] = (3 / 4, 4 / 3),
+            saturation: float = 0.8, flip_p: float = 0.5) -> torch.Tensor:
+    """SimCLR-style views: random resized crop, horizontal flip, saturation jitter.
+
+    ``rgb`` ``[B, 3, H, W]`` float in [0, 1] -> same shape; one draw per image.
+    Defaults follow torchvision's RandomResizedCrop and SimCLR's colour jitter strength.
+    """
+    B, _, H, W = rgb.shape
+    dev = rgb.device
+    u = lambda *s: torch.rand(*s, generator=generator).to(dev)  # noqa: E731
+    area = scale[0] + (scale[1] - scale[0]) * u(B)
+    log_r = torch.log(torch.tensor(ratio))
+    r = torch.exp(log_r[0] + (log_r[1] - log_r[0]) * u(B))
+    w = torch.sqrt(area * r).clamp(max=1.0)  # crop size as a share of the image side
+    h = torch.sqrt(area / r).clamp(max=1.0)
+    cx = (1 - w) * (2 * u(B) - 1)  # centre in [-1+w, 1-w] (normalised coordinates)
+    cy = (1 - h) * (2 * u(B) - 1)
+    flip = torch.where(u(B) < flip_p, -1.0, 1.0)
+    theta = torch.zeros(B, 2, 3, device=dev)
+    theta[:, 0, 0] = w * flip
+    theta[:, 0, 2] = cx
+    theta[:, 1, 1] = h
+    theta[:, 1, 2] = cy
+    grid = F.affine_grid(theta, list(rgb.shape), align_corners=False)
+    out = F.grid_sample(rgb, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
+    # saturation: blend with the grey image by a factor in [1-s, 1+s]
+    grey = (0.299 * out[:, 0] + 0.587 * out[:, 1] + 0.114 * out[:, 2]).unsqueeze(1)
+    f = (1 - saturation + 2 * saturation * u(B)).view(B, 1, 1, 1)
+    return (grey + f * (out - grey)).clamp(0, 1)
+
+
+class CRLHead(nn.Module):
+    """SimCLR projection for CRL: InfoNCE loss and reward 1 - sim(view1, view2)."""
+
+    def __init__(self, features_dim: int, hidden: int = 128, out_dim: int = 128, temperature: float = 0.07):
+        super().__init__()
+        self.proj = mlp([features_dim, hidden, out_dim])
+        self.temperature = temperature
+
+    def embed(self, feats: torch.Tensor) -> torch.Tensor:
+        return F.normalize(self.proj(feats), dim=1)  # [B, D] -> [B, out] on the unit sphere
+
+    def similarity(self, f1: torch.Tensor, f2: torch.Tensor) -> torch.Tensor:
+        """Dot-product similarity of the normalised embeddings of two views ``[B]``."""
+        return (self.embed(f1) * self.embed(f2)).sum(dim=1)
+
+    def loss(self, f1: torch.Tensor, f2: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Symmetric InfoNCE (NT-Xent) over 2B views; positives are the two views of one frame."""
+        z = torch.cat([self.embed(f1), self.embed(f2)])  # [2B, out]
+        B = f1.shape[0]
+        logits = z @ z.t() / self.temperature             # [2B, 2B]
+        logits.fill_diagonal_(float("-inf"))
+        target = torch.cat([torch.arange(B, 2 * B), torch.arange(0, B)]).to(z.device)
+        loss = F.cross_entropy(logits, target)
+        acc = (logits.argmax(1) == target).float().mean()
+        return {"loss": loss, "accuracy": acc.detach()}

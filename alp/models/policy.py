@@ -1,0 +1,92 @@
+"""The exploration policy: backbone ⊕ previous-action embedding -> LSTM -> actor, critic.
+
+As the paper's appendix B (DD-PPO's agent without the goal encoder): the visual feature
+of ``M_repr`` is concatenated with an embedding of the previous action, passed through a
+one-layer LSTM (hidden 512), and linear heads give the action logits and the value.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+from torch.distributions import Categorical
+
+
+class ActorCritic(nn.Module):
+    """Recurrent actor-critic. ``prev_action`` uses index 0 for "none" and a+1 for action a."""
+
+    def __init__(self, backbone: nn.Module, num_actions: int = 3, hidden_size: int = 512,
+                 action_embed_dim: int = 32, detach_backbone: bool = False):
+        super().__init__()
+        self.backbone = backbone
+        self.num_actions = num_actions
+        self.hidden_size = hidden_size
+        # detach_backbone: the policy reads the features but PPO does not train them.
+        self.detach_backbone = detach_backbone
+        self.prev_action_embed = nn.Embedding(num_actions + 1, action_embed_dim)
+        self.lstm = nn.LSTM(backbone.features_dim + action_embed_dim, hidden_size)
+        self.actor = nn.Linear(hidden_size, num_actions)
+        self.critic = nn.Linear(hidden_size, 1)
+        nn.init.orthogonal_(self.actor.weight, gain=0.01)
+        nn.init.zeros_(self.actor.bias)
+        nn.init.orthogonal_(self.critic.weight)
+        nn.init.zeros_(self.critic.bias)
+
+    def initial_state(self, num_envs: int, device=None) -> torch.Tensor:
+        """Zero LSTM state ``[N, 2, hidden]`` (h and c stacked)."""
+        return torch.zeros(num_envs, 2, self.hidden_size, device=device)
+
+    def encode(self, rgb: torch.Tensor) -> torch.Tensor:
+        """``[B, H, W, 3]`` uint8 -> features ``[B, D]``."""
+        return self.backbone(rgb.permute(0, 3, 1, 2))  # [B, H, W, 3] -> [B, 3, H, W]
+
+    def core(self, feats: torch.Tensor, prev_actions: torch.Tensor, state: torch.Tensor,
+             masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Run the LSTM over a sequence.
+
+        feats ``[T, N, D]``, prev_actions ``[T, N]`` (0 = none), state ``[N, 2, hidden]``,
+        masks ``[T, N]`` (0 where o_t starts an episode, which zeroes the state first).
+        Returns outputs ``[T, N, hidden]`` and the final state ``[N, 2, hidden]``.
+        """
+        if self.detach_backbone:
+            feats = feats.detach()
+        x = torch.cat([feats, self.prev_action_embed(prev_actions)], dim=-1)  # [T, N, D+E]
+        h, c = state[:, 0].unsqueeze(0).contiguous(), state[:, 1].unsqueeze(0).contiguous()
+        outs = []
+        T = x.shape[0]
+        t = 0
+        # Run cuDNN-friendly chunks between the time steps where any env resets.
+        resets = (masks[1:] == 0).any(dim=1).nonzero().flatten().add(1).tolist()
+        for end in resets + [T]:
+            if end == t:
+                continue
+            m = masks[t].view(1, -1, 1)
+            out, (h, c) = self.lstm(x[t:end], (h * m, c * m))
+            outs.append(out)
+            t = end
+        return torch.cat(outs), torch.stack([h[0], c[0]], dim=1)
+
+    def heads(self, core_out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.actor(core_out), self.critic(core_out).squeeze(-1)
+
+    @torch.no_grad()
+    def act(self, feats: torch.Tensor, prev_actions: torch.Tensor, state: torch.Tensor,
+            masks: torch.Tensor, deterministic: bool = False):
+        """One step for N envs: feats ``[N, D]`` -> (action, log_prob, value ``[N]``, state)."""
+        out, state = self.core(feats.unsqueeze(0), prev_actions.unsqueeze(0), state, masks.unsqueeze(0))
+        logits, value = self.heads(out[0])
+        dist = Categorical(logits=logits)
+        action = logits.argmax(-1) if deterministic else dist.sample()
+        return action, dist.log_prob(action), value, state
+
+    @torch.no_grad()
+    def value(self, feats, prev_actions, state, masks) -> torch.Tensor:
+        out, _ = self.core(feats.unsqueeze(0), prev_actions.unsqueeze(0), state, masks.unsqueeze(0))
+        return self.heads(out[0])[1]
+
+    def evaluate_actions(self, feats: torch.Tensor, prev_actions: torch.Tensor, state: torch.Tensor,
+                         masks: torch.Tensor, actions: torch.Tensor):
+        """Sequence features ``[T, N, D]`` -> log_prob, value, entropy, each ``[T, N]``."""
+        out, _ = self.core(feats, prev_actions, state, masks)
+        logits, value = self.heads(out)
+        dist = Categorical(logits=logits)
+        return dist.log_prob(actions), value, dist.entropy()

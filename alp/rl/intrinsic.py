@@ -1,0 +1,251 @@
+"""Intrinsic rewards (RND, CRL), their running-std normaliser, and the IDM auxiliary loss.
+
+A reward model either owns a backbone (the ``rnd``/``crl`` baselines: a separate network
+trained only by the reward loss) or reads the policy backbone's detached features (the
+``*_alp`` methods: the reward loss trains only its heads, so ``M_repr`` gets gradient
+from PPO and IDM alone). Rewards are the novelty of the frame an action leads to,
+r_t = r(o_{t+1}).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+from alp.models.heads import CRLHead, IDMHead, RNDHead, augment
+from alp.rl.storage import idm_windows
+
+
+def to_chw_float(rgb: torch.Tensor) -> torch.Tensor:
+    """``[B, H, W, 3]`` uint8 -> ``[B, 3, H, W]`` float in [0, 1]."""
+    return rgb.permute(0, 3, 1, 2).float().div(255.0)
+
+
+class RunningMeanStd:
+    """Running mean and variance of a stream of batches (parallel-variance formula)."""
+
+    def __init__(self):
+        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+
+    def update(self, x: torch.Tensor) -> None:
+        x = x.double().flatten()
+        b_mean, b_var, b_count = x.mean().item(), x.var(unbiased=False).item(), x.numel()
+        delta, tot = b_mean - self.mean, self.count + b_count
+        m2 = self.var * self.count + b_var * b_count + delta ** 2 * self.count * b_count / tot
+        self.mean, self.var, self.count = self.mean + delta * b_count / tot, m2 / tot, tot
+
+    def state_dict(self) -> dict:
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.mean, self.var, self.count = d["mean"], d["var"], d["count"]
+
+
+class RewardNormalizer:
+    """Divide rewards by the running std of the discounted sum of past rewards (RND, Burda et al.)."""
+
+    def __init__(self, num_envs: int, gamma: float = 0.99):
+        self.gamma = gamma
+        self.discounted = torch.zeros(num_envs, dtype=torch.float64)
+        self.rms = RunningMeanStd()
+
+    def __call__(self, rewards: torch.Tensor) -> torch.Tensor:
+        """``[T, N]`` raw rewards -> normalised ``[T, N]`` (the filter runs across episodes)."""
+        rets = []
+        for r in rewards.double():
+            self.discounted = self.discounted * self.gamma + r
+            rets.append(self.discounted.clone())
+        self.rms.update(torch.stack(rets))
+        return (rewards / (self.rms.var ** 0.5 + 1e-8)).to(rewards.dtype)
+
+    def state_dict(self) -> dict:
+        return {"discounted": self.discounted.clone(), "rms": self.rms.state_dict()}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.discounted = d["discounted"].clone()
+        self.rms.load_state_dict(d["rms"])
+
+
+class RNDReward(nn.Module):
+    """RND novelty ||g(f(o)) - g_bar(f_bar(o))||^2; with ``encoder``, f is trained and f_bar frozen."""
+
+    def __init__(self, features_dim: int, hidden: int = 512, out_dim: int = 64,
+                 encoder: nn.Module | None = None, target_encoder: nn.Module | None = None):
+        super().__init__()
+        self.head = RNDHead(features_dim, hidden, out_dim)
+        self.encoder = encoder
+        self.target_encoder = target_encoder
+        if target_encoder is not None:
+            for p in target_encoder.parameters():
+                p.requires_grad_(False)
+
+    def error(self, rgb: torch.Tensor | None, shared_feats: torch.Tensor | None) -> torch.Tensor:
+        """rgb ``[B, H, W, 3]`` uint8 or the shared features ``[B, D]`` -> error ``[B]``."""
+        if self.encoder is None:
+            return self.head.error(shared_feats.detach())
+        x = rgb.permute(0, 3, 1, 2)
+        with torch.no_grad():
+            self.target_encoder.eval()
+            target = self.head.target(self.target_encoder(x))
+        return (self.head.predictor(self.encoder(x)) - target).pow(2).mean(dim=1)
+
+    @torch.no_grad()
+    def rewards(self, rgb, shared_feats) -> tuple[torch.Tensor, dict]:
+        if self.encoder is not None:
+            self.encoder.eval()
+        return self.error(rgb, shared_feats), {}
+
+    def loss(self, rgb, shared_feats, cache: dict | None = None) -> dict[str, torch.Tensor]:
+        if self.encoder is not None:
+            self.encoder.train()
+        err = self.error(rgb, shared_feats).mean()
+        return {"loss": err, "error": err.detach()}
+
+
+class CRLReward(nn.Module):
+    """CRL: reward 1 - sim(view1, view2); the encoder (own) minimises SimCLR's InfoNCE."""
+
+    def __init__(self, features_dim: int, hidden: int = 128, out_dim: int = 128, temperature: float = 0.07,
+                 encoder: nn.Module | None = None, shared_encoder: nn.Module | None = None,
+                 generator: torch.Generator | None = None):
+        super().__init__()
+        self.head = CRLHead(features_dim, hidden, out_dim, temperature)
+        self.encoder = encoder
+        # The shared (policy) backbone is read without gradient; it is not a submodule here.
+        self._shared = [shared_encoder] if shared_encoder is not None else []
+        self.generator = generator
+
+    def _encode(self, x: torch.Tensor) -> torch.Tensor:
+        if self.encoder is not None:
+            return self.encoder(x)
+        with torch.no_grad():
+            return self._shared[0](x)
+
+    def views(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = to_chw_float(rgb)
+        return augment(x, self.generator), augment(x, self.generator)
+
+    @torch.no_grad()
+    def rewards(self, rgb, shared_feats) -> tuple[torch.Tensor, dict]:
+        if self.encoder is not None:
+            self.encoder.eval()
+        v1, v2 = self.views(rgb)
+        f1, f2 = self._encode(v1), self._encode(v2)
+        # keep the shared encoder's view features: the loss on a frozen encoder reuses them
+        cache = {"f1": f1, "f2": f2} if self.encoder is None else {}
+        return 1.0 - self.head.similarity(f1, f2), cache
+
+    def loss(self, rgb, shared_feats, cache: dict | None = None) -> dict[str, torch.Tensor]:
+        if self.encoder is None and cache and "f1" in cache:
+            f1, f2 = cache["f1"], cache["f2"]
+        else:
+            if self.encoder is not None:
+                self.encoder.train()
+            v1, v2 = self.views(rgb)
+            f1, f2 = self._encode(v1), self._encode(v2)
+        return self.head.loss(f1, f2)
+
+
+class RewardTrainer:
+    """Computes a rollout's intrinsic rewards and trains the reward model with its own Adam."""
+
+    def __init__(self, model: nn.Module, lr: float = 1e-4, epochs: int = 1, num_minibatches: int = 2,
+                 max_grad_norm: float | None = None, grad_hook=None):
+        self.model = model
+        self.params = [p for p in model.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.Adam(self.params, lr=lr)
+        self.epochs, self.num_minibatches = epochs, num_minibatches
+        self.max_grad_norm, self.grad_hook = max_grad_norm, grad_hook
+
+    @torch.no_grad()
+    def rewards(self, frames: torch.Tensor, feats: torch.Tensor | None, chunk: int = 256):
+        """frames ``[B, H, W, 3]`` (o_1..o_T flattened), feats ``[B, D]`` -> raw rewards ``[B]``."""
+        outs, caches = [], []
+        for i in range(0, frames.shape[0], chunk):
+            r, c = self.model.rewards(frames[i:i + chunk], None if feats is None else feats[i:i + chunk])
+            outs.append(r)
+            caches.append(c)
+        cache = {k: torch.cat([c[k] for c in caches]) for k in caches[0]} if caches and caches[0] else {}
+        return torch.cat(outs), cache
+
+    def update(self, frames: torch.Tensor, feats: torch.Tensor | None, cache: dict,
+               generator: torch.Generator | None = None) -> dict[str, float]:
+        from alp.rl.ppo import NonFiniteLoss
+        B = frames.shape[0]
+        sums: dict[str, float] = {}
+        count = 0
+        for _ in range(self.epochs):
+            for idx in torch.randperm(B, generator=generator).chunk(self.num_minibatches):
+                sub = {k: v[idx] for k, v in cache.items()}
+                out = self.model.loss(frames[idx], None if feats is None else feats[idx], sub)
+                if not torch.isfinite(out["loss"]):
+                    raise NonFiniteLoss(f"reward-model loss is {out['loss'].item()}")
+                self.optimizer.zero_grad(set_to_none=True)
+                out["loss"].backward()
+                if self.grad_hook is not None:
+                    self.grad_hook(self.params)
+                if self.max_grad_norm:
+                    nn.utils.clip_grad_norm_(self.params, self.max_grad_norm)
+                self.optimizer.step()
+                for k, v in out.items():
+                    sums[k] = sums.get(k, 0.0) + float(v)
+                count += 1
+        return {k: v / max(count, 1) for k, v in sums.items()}
+
+
+class IDMLoss(nn.Module):
+    """Inverse-dynamics auxiliary loss on a recurrent minibatch (k+1-frame windows, one episode each).
+
+    With ``encoder`` None it uses the policy backbone features handed in by PPO (so IDM
+    gradient reaches the shared ``M_repr``); otherwise it encodes the frames with its own
+    backbone (``rnd_alp_idm``: a separate network trained only by IDM).
+    """
+
+    def __init__(self, features_dim: int, k: int = 8, num_actions: int = 3, encoder: nn.Module | None = None,
+                 proj_hidden: int = 512, proj_dim: int = 512, pred_hidden: int = 512, max_windows: int = 0):
+        super().__init__()
+        self.k = k
+        self.head = IDMHead(features_dim, k, num_actions, proj_hidden, proj_dim, pred_hidden)
+        self.encoder = encoder
+        self.max_windows = max_windows  # 0: use every valid window
+
+    def forward(self, batch: dict, feats: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        obs = batch["obs"]  # [T+1, n, H, W, 3]
+        T1, n = obs.shape[:2]
+        if self.encoder is not None:
+            feats = self.encoder(obs.flatten(0, 1).permute(0, 3, 1, 2)).view(T1, n, -1)
+        t_idx, n_idx = idm_windows(batch["dones"], self.k)
+        if t_idx.numel() == 0:
+            zero = feats.sum() * 0.0
+            return {"loss": zero, "accuracy": zero.detach(), "windows": zero.detach()}
+        if self.max_windows and t_idx.numel() > self.max_windows:
+            keep = torch.randperm(t_idx.numel())[: self.max_windows]
+            t_idx, n_idx = t_idx[keep], n_idx[keep]
+        offs = torch.arange(self.k + 1, device=feats.device)
+        tt = t_idx[:, None] + offs                                   # [W, k+1]
+        window_feats = feats[tt, n_idx[:, None]]                     # [W, k+1, D]
+        actions = batch["actions"][tt[:, :-1], n_idx[:, None]]       # [W, k]
+        out = self.head.loss(window_feats, actions)
+        out["windows"] = torch.tensor(float(t_idx.numel()))
+        return out
+
+
+def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
+                       generator: torch.Generator | None = None) -> nn.Module | None:
+    """``cfg`` is the ``reward:`` section; ``make_backbone()`` builds a fresh backbone."""
+    kind = cfg["type"]
+    if kind == "none":
+        return None
+    own = cfg["encoder"] == "own"
+    if cfg["encoder"] not in ("own", "policy"):
+        from alp.errors import UserError
+        raise UserError(f"reward.encoder {cfg['encoder']!r}; valid: own, policy")
+    if kind == "rnd":
+        enc = make_backbone() if own else None
+        target = make_backbone() if own else None
+        return RNDReward(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], enc, target)
+    if kind == "crl":
+        enc = make_backbone() if own else None
+        return CRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"], enc,
+                         None if own else policy_backbone, generator)
+    from alp.errors import UserError
+    raise UserError(f"unknown reward.type {kind!r}; valid: rnd, crl, none")

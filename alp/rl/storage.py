@@ -1,0 +1,122 @@
+"""Rollout storage with T+1 buffers; minibatches split by env so LSTM sequences stay whole."""
+from __future__ import annotations
+
+from typing import Iterator
+
+import torch
+
+
+class RolloutStorage:
+    """One rollout of ``num_steps`` steps from ``num_envs`` envs.
+
+    Row t of ``obs``/``masks``/``prev_actions``/``features`` describes o_t (row 0 is the last
+    observation of the previous rollout); row t of ``actions``/``rewards``/``dones`` the step
+    taken from o_t. ``masks[t] = 0`` where o_t is the first frame of an episode, and then
+    ``dones[t-1] = 1``. ``prev_actions`` holds a+1 of the action that led to o_t (0 = none).
+    ``state`` is the LSTM state before o_0, the only one recurrent minibatches need.
+    """
+
+    def __init__(self, num_steps: int, num_envs: int, obs_shape: tuple[int, int, int],
+                 hidden_size: int, features_dim: int | None = None, device="cpu"):
+        T, N = num_steps, num_envs
+        self.num_steps, self.num_envs = T, N
+        self.obs = torch.zeros(T + 1, N, *obs_shape, dtype=torch.uint8, device=device)  # [T+1, N, H, W, 3]
+        self.masks = torch.zeros(T + 1, N, device=device)
+        self.prev_actions = torch.zeros(T + 1, N, dtype=torch.long, device=device)
+        self.values = torch.zeros(T + 1, N, device=device)
+        self.features = (torch.zeros(T + 1, N, features_dim, device=device)
+                         if features_dim else None)
+        self.actions = torch.zeros(T, N, dtype=torch.long, device=device)
+        self.log_probs = torch.zeros(T, N, device=device)
+        self.rewards = torch.zeros(T, N, device=device)
+        self.dones = torch.zeros(T, N, device=device)
+        self.state = torch.zeros(N, 2, hidden_size, device=device)
+        self.step = 0
+
+    def insert(self, *, obs: torch.Tensor, masks: torch.Tensor, prev_actions: torch.Tensor,
+               actions: torch.Tensor, log_probs: torch.Tensor, values: torch.Tensor,
+               dones: torch.Tensor, features: torch.Tensor | None = None) -> None:
+        """Store step t (action, log_prob, value of o_t, done) and o_{t+1} with its mask."""
+        t = self.step
+        self.actions[t] = actions
+        self.log_probs[t] = log_probs
+        self.values[t] = values
+        self.dones[t] = dones
+        self.obs[t + 1] = obs
+        self.masks[t + 1] = masks
+        self.prev_actions[t + 1] = prev_actions
+        if features is not None and self.features is not None:
+            self.features[t + 1] = features
+        self.step = t + 1
+
+    def after_update(self, state: torch.Tensor) -> None:
+        """The last observation becomes row 0 of the next rollout; ``state`` is the LSTM state."""
+        self.obs[0] = self.obs[-1]
+        self.masks[0] = self.masks[-1]
+        self.prev_actions[0] = self.prev_actions[-1]
+        if self.features is not None:
+            self.features[0] = self.features[-1]
+        self.state.copy_(state)
+        self.step = 0
+
+    def recurrent_minibatches(self, advantages: torch.Tensor, returns: torch.Tensor, num_minibatches: int,
+                              generator: torch.Generator | None = None) -> Iterator[dict]:
+        """Yield dicts over a random split of the envs; tensors keep ``[T(+1), n, ...]``."""
+        N = self.num_envs
+        if num_minibatches > N:
+            raise ValueError(f"num_minibatches {num_minibatches} > num_envs {N}: each needs an env")
+        perm = torch.randperm(N, generator=generator)
+        for idx in perm.chunk(num_minibatches):
+            idx = idx.to(self.obs.device)
+            yield {
+                "env_idx": idx,
+                "obs": self.obs[:, idx],                    # [T+1, n, H, W, 3]
+                "masks": self.masks[:, idx],                # [T+1, n]
+                "prev_actions": self.prev_actions[:, idx],  # [T+1, n]
+                "actions": self.actions[:, idx],            # [T, n]
+                "log_probs": self.log_probs[:, idx],
+                "values": self.values[:-1, idx],
+                "dones": self.dones[:, idx],
+                "advantages": advantages[:, idx],
+                "returns": returns[:, idx],
+                "state": self.state[idx],                   # [n, 2, hidden]
+            }
+
+    def state_dict(self) -> dict:
+        """Row 0 and the LSTM state: all a rollout boundary needs to continue."""
+        d = {k: getattr(self, k)[0].clone() for k in ("obs", "masks", "prev_actions")}
+        d["features"] = self.features[0].clone() if self.features is not None else None
+        d["state"] = self.state.clone()
+        return d
+
+    def load_state_dict(self, d: dict) -> None:
+        """Restore row 0 (and the LSTM state) saved by ``state_dict`` at a rollout boundary."""
+        for k, v in d.items():
+            if v is None or getattr(self, k) is None:
+                continue
+            if k == "state":
+                self.state.copy_(v)
+            else:
+                getattr(self, k)[0].copy_(v)
+        self.step = 0
+
+
+def idm_windows(dones: torch.Tensor, k: int, num_frames: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Start indices of the k+1-frame windows o_t..o_{t+k} that stay inside one episode.
+
+    ``dones`` ``[T, N]`` (step t ended the episode, so o_{t+1} is a new episode's first frame);
+    frames are o_0..o_T. A window starting at t is valid iff dones[t..t+k-1] are all 0.
+    (The original code sliced windows from the flat rollout and so let them cross episode
+    ends; here they never do.) Returns ``(t_idx, n_idx)``, each ``[W]``.
+    """
+    T, N = dones.shape
+    frames = T + 1 if num_frames is None else num_frames
+    if frames < k + 1:
+        return torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long)
+    starts = frames - k  # t in [0, frames-k)
+    d = dones[: frames - 1].float()
+    # crossings[t] = number of episode ends among steps t..t+k-1
+    csum = torch.cat([torch.zeros(1, N, device=d.device), d.cumsum(0)])  # [frames, N]
+    crossings = csum[k:k + starts] - csum[:starts]                       # [starts, N]
+    t_idx, n_idx = (crossings == 0).nonzero(as_tuple=True)
+    return t_idx, n_idx
