@@ -57,7 +57,8 @@ class DoomEnv(gym.Env):
         self._game: vzd.DoomGame | None = None
         self._map: str | None = None
         self._episode = -1
-        self._np_random_seed = seed
+        self._gv_all = (vzd.GameVariable.POSITION_X, vzd.GameVariable.POSITION_Y, vzd.GameVariable.POSITION_Z,
+                        vzd.GameVariable.ANGLE)
         if seed is not None:
             self.reset(seed=seed)
 
@@ -137,7 +138,7 @@ class DoomEnv(gym.Env):
         info: dict[str, Any] = {"pose": self._pose.copy(), "scene": self._map, "episode_id": self._episode,
                                 "step": self._step, "blocked": blocked}
         if self.labels:
-            info["depth"] = depth_metres(st.depth_buffer)
+            info["depth"] = depth_metres(st.depth_buffer, st.labels_buffer)
             info["instances"], info["objects"] = instance_labels(st.labels_buffer, st.labels, self.min_box_side,
                                                                  self.min_fill)
         self._last_rgb = st.screen_buffer

@@ -31,7 +31,7 @@ import numpy as np
 PLAYER_RADIUS = 16.0
 PLAYER_HEIGHT = 56.0
 MAX_STEP = 24.0
-GEOMETRY_VERSION = 3
+GEOMETRY_VERSION = 4
 
 
 def cache_dir() -> Path:
@@ -100,12 +100,30 @@ class MapGeometry:
             counts = np.zeros((hit.shape[0], len(self.floors)), dtype=np.int64)
             rows, cols = np.nonzero(hit)
             np.add.at(counts, (rows, s[cols].astype(np.int64)), 1)
-            inside = counts % 2 == 1
-            # Nested sectors are holes of their parents, so at most one is odd; take
-            # the first for robustness against degenerate maps.
+            # Some sectors' line lists are not closed polygons (seen in MAP16), and parity
+            # over an open polygon is meaningless far away: a point must also lie in the
+            # sector's bounding box. Where several sectors still claim it, the smallest
+            # box wins (an inner sector rather than the one around it).
+            bb = self._sector_boxes()
+            inside = (counts % 2 == 1) & (bb[None, :, 0] <= qx) & (qx <= bb[None, :, 2]) & \
+                     (bb[None, :, 1] <= qy) & (qy <= bb[None, :, 3])
+            area = (bb[:, 2] - bb[:, 0]) * (bb[:, 3] - bb[:, 1])
+            score = np.where(inside, area[None, :], np.inf)
             any_in = inside.any(axis=1)
-            out[i:i + 2048] = np.where(any_in, inside.argmax(axis=1), -1)
+            out[i:i + 2048] = np.where(any_in, score.argmin(axis=1), -1)
         return out
+
+    def _sector_boxes(self) -> np.ndarray:
+        """[S, 4] (x0, y0, x1, y1) of each sector's lines."""
+        if getattr(self, "_bb", None) is None:
+            bb = np.full((len(self.floors), 4), [np.inf, np.inf, -np.inf, -np.inf])
+            s = self.sec_lines[:, 0].astype(np.int64)
+            for c, fn in ((1, np.minimum), (2, np.minimum)):
+                fn.at(bb[:, c - 1], s, np.minimum(self.sec_lines[:, c], self.sec_lines[:, c + 2]))
+            for c in (1, 2):
+                np.maximum.at(bb[:, c + 1], s, np.maximum(self.sec_lines[:, c], self.sec_lines[:, c + 2]))
+            self._bb = bb
+        return self._bb
 
     def _line_blocks(self, lines: np.ndarray, z: np.ndarray) -> np.ndarray:
         """[n, k] bool: would line ``lines[k]`` block a player standing at height ``z[n]``."""

@@ -21,15 +21,23 @@ DEPTH_UNIT_MAP_UNITS = 100.0 / 14.0
 DEPTH_TO_METRES = DEPTH_UNIT_MAP_UNITS / MAP_UNITS_PER_METRE  # about 0.223 m per depth unit
 # 255 means "beyond range" on the uint8 buffer: not a valid depth.
 DEPTH_INVALID = 255
+# Labels-buffer value of floor and ceiling pixels (ViZDoom >= 1.1.8). ViZDoom's depth is
+# not metric on these flats: it is several times too small and wraps around near the
+# camera (seen: 1, 0, then 194 on the bottom rows), so flats are marked invalid and depth
+# is supervised and scored on walls and things only.
+FLAT_LABEL = 1
 
 MIN_BOX_SIDE = 0.05  # of the image side
 MIN_FILL = 0.30      # mask pixels over box pixels
 
 
-def depth_metres(depth_buffer: np.ndarray) -> np.ndarray:
-    """uint8 [H, W] -> float32 [H, W] metres, 0 where invalid."""
+def depth_metres(depth_buffer: np.ndarray, labels_buffer: np.ndarray | None = None) -> np.ndarray:
+    """uint8 [H, W] -> float32 [H, W] metres, 0 where invalid (out of range, or a flat)."""
     d = depth_buffer.astype(np.float32) * np.float32(DEPTH_TO_METRES)
-    d[depth_buffer >= DEPTH_INVALID] = 0.0
+    invalid = depth_buffer >= DEPTH_INVALID
+    if labels_buffer is not None:
+        invalid |= labels_buffer == FLAT_LABEL
+    d[invalid] = 0.0
     return d
 
 

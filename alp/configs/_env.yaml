@@ -1,0 +1,10 @@
+# The environment of shared/protocol.md; every experiment config inherits it with `base: _env`.
+env:
+  scenes: train          # a split name (train, test) or a list of wad:MAP
+  resolution: 160x120    # ViZDoom's screen sizes: 160x120, 256x192, 320x240, ...
+  labels: true           # depth, instance masks and boxes in info (never shown to the policy)
+  max_steps: 512         # episode length in agent steps
+  forward_units: 16.0    # map units per forward step (~0.5 m at 32 units per metre)
+  turn_degrees: 30.0
+  min_box_side: 0.05     # drop masks whose box side is under this share of the image side
+  min_fill: 0.30         # ... or whose mask covers under this share of its box

@@ -1,0 +1,83 @@
+# Stage 1 (pretraining) defaults: the paper's appendix B settings. Method configs set
+# `method`, `reward` and `idm`; scales set the budget. `base: _env` brings the `env:` section.
+base: _env
+seed: 0
+num_envs: 20            # parallel envs per rank (paper: 20 threads)
+total_frames: 8000000   # agent steps over all ranks (paper: 8M)
+torch_threads: 2
+device: auto            # auto | cpu | cuda
+model:
+  backbone: {arch: resnet50, width: 1.0, norm: bn, input_pool: true}
+  hidden_size: 512      # LSTM
+  action_embed_dim: 32
+method:
+  policy: learned       # learned | random (uniform actions, no learning at all)
+  pg_to_backbone: true  # false: PPO trains the LSTM and heads only; the backbone gets no PG gradient
+  representation: policy  # which network is exported as repr.pt: policy | reward | idm
+ppo:
+  num_steps: 64         # rollout length per env
+  epochs: 4
+  num_minibatches: 2    # split by env, whole sequences
+  lr: 2.5e-4            # linearly annealed to 0
+  eps: 1.0e-5
+  lr_anneal: true
+  clip: 0.1             # linearly annealed to 0
+  clip_anneal: true
+  gamma: 0.99
+  gae_lambda: 0.95
+  entropy_coef: 0.01
+  value_coef: 0.5
+  max_grad_norm: 0.5
+  clip_value_loss: true
+  normalize_rewards: true  # divide by the running std of discounted past rewards
+idm:
+  enabled: false
+  k: 8                  # actions predicted from k+1 frames
+  coef: 1.0             # weight of the IDM loss added to each PPO minibatch loss
+  encoder: policy       # policy: shared M_repr | own: a separate backbone trained only by IDM
+  proj_hidden: 512
+  proj_dim: 512
+  pred_hidden: 512
+  max_windows: 0        # 0: every valid window of the minibatch
+reward:
+  type: none            # rnd | crl | none
+  encoder: policy       # policy: heads on the policy backbone's detached features | own: separate backbone
+  lr: 1.0e-4
+  epochs: 1
+  num_minibatches: 2
+  rnd_hidden: 512
+  rnd_out: 64
+  crl_hidden: 128
+  crl_out: 128
+  temperature: 0.07
+collect:
+  enabled: true
+  images_per_scene: 10000  # paper: 10,000 labelled images per train scene... sampled 100 times
+  events: 100              # collections spread evenly over training
+record_frames:
+  enabled: false
+  chunk_size: 1024
+log:
+  interval: 1              # updates between TensorBoard writes
+  checkpoint_every: 50     # updates
+  map_every: 100           # updates between trajectory maps (0: off)
+  progress: true           # tqdm bar
+  replay_on_resume: true   # replay recorded actions so the envs continue exactly
+scales:
+  smoke:
+    num_envs: 2
+    total_frames: 512
+    torch_threads: 2
+    model: {backbone: {arch: resnet18, width: 0.125}, hidden_size: 64, action_embed_dim: 8}
+    ppo: {num_steps: 32, num_minibatches: 2}
+    idm: {proj_hidden: 64, proj_dim: 64, pred_hidden: 64}
+    reward: {rnd_hidden: 64, rnd_out: 32, crl_hidden: 64, crl_out: 64}
+    collect: {images_per_scene: 2, events: 2}
+    log: {checkpoint_every: 4, map_every: 8}
+  cpu:
+    num_envs: 8
+    total_frames: 200000
+    model: {backbone: {arch: resnet18, width: 0.25}, hidden_size: 256}
+    collect: {images_per_scene: 100, events: 20}
+    log: {checkpoint_every: 50, map_every: 100}
+  paper: {}

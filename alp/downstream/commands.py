@@ -1,0 +1,334 @@
+"""Stage-2 commands: ``alp finetune``, ``alp evaluate``, ``alp show-predictions``.
+
+    alp finetune detect|depth --data DIR --init scratch|imagenet|PATH [--out RUN_DIR] [--resume]
+                 [--scale smoke|cpu|paper] [key=value ...]
+    alp evaluate MODEL --split train|test [--data DIR] [--out JSON]
+    alp show-predictions MODEL DATA --out PNG [--num N]
+
+A run dir holds ``config.yaml`` (the resolved config), ``model.pt`` (the weights picked on
+the held-out training slice, with their config), ``checkpoints/last.pt`` and ``tb/``.
+``MODEL`` is a run dir or a ``.pt`` file in one.
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+import torch
+
+from alp.config import load_config, merge, parse_overrides, save_config
+from alp.errors import UserError
+
+TASKS = ("detect", "depth")
+DEFAULT_EVAL_DIR = "data/eval/{split}"
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def open_dataset(path, task: str):
+    from alp.data.coco import CocoDataset
+
+    if path is None:
+        raise UserError("no dataset given; pass --data DIR")
+    return CocoDataset(path, load_depth=(task == "depth"))
+
+
+def _init_tag(init: str) -> str:
+    if init in ("scratch", "imagenet"):
+        return init
+    p = Path(init)
+    return p.parent.name if p.stem in ("repr", "model") and p.parent.name else p.stem
+
+
+def finetune(task: str, cfg: dict, run_dir, *, resume: bool = False, progress: bool = True, dataset=None) -> dict:
+    """Train ``task`` with ``cfg`` into ``run_dir`` (config saved first); returns :func:`engine.fit`'s summary."""
+    from alp.downstream.depth import finetune_depth
+    from alp.downstream.detection import finetune_detection
+
+    run_dir = Path(run_dir)
+    dataset = dataset if dataset is not None else open_dataset(cfg["data"], task)
+    save_config(cfg, run_dir / "config.yaml")
+    fn = finetune_detection if task == "detect" else finetune_depth
+    return fn(cfg, run_dir, dataset, resume=resume, progress=progress)
+
+
+def resolve_model_path(model: str | os.PathLike) -> Path:
+    p = Path(model)
+    if p.is_dir():
+        p = p / "model.pt"
+    if not p.is_file():
+        raise UserError(f"model {model} not found (expected a run dir with model.pt, or a .pt file)")
+    return p
+
+
+def load_trained(model: str | os.PathLike, device: str | torch.device = "cpu"):
+    """A fine-tuned model file (``model.pt`` or ``checkpoints/last.pt``) or run dir ->
+    ``(task, model in eval mode, config, path)``."""
+    from alp.downstream.depth import depth_model_from_config
+    from alp.downstream.detection import maskrcnn_from_config
+    from alp.downstream.engine import load_body_state_dict, torch_load
+
+    path = resolve_model_path(model)
+    ck = torch_load(path, "model file")
+    state = ck.get("state_dict", ck.get("model")) if isinstance(ck, dict) else None
+    cfg = ck.get("config") if isinstance(ck, dict) else None
+    if not isinstance(state, dict) or not isinstance(cfg, dict) or cfg.get("task") not in TASKS:
+        raise UserError(f"{path} is not a fine-tuned alp model (no state_dict/config/task); "
+                        "an `alp pretrain` repr.pt goes to `alp finetune --init` instead")
+    task = cfg["task"]
+    net = maskrcnn_from_config(cfg, load_init=False) if task == "detect" else depth_model_from_config(cfg, False)
+    load_body_state_dict(net, state, what=f"model {path}")
+    return task, net.to(device).eval(), cfg, path
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def _clean(obj):
+    """JSON-safe copy: NaN/inf -> None, tensors -> numbers."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, torch.Tensor):
+        return _clean(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def write_json_atomic(obj, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(_clean(obj), f, indent=1, allow_nan=False)
+        f.write("\n")
+    os.replace(tmp, path)
+    return path
+
+
+def evaluate_model(model, data, *, split: str | None = None, device: str = "auto", batch_size: int | None = None,
+                   backend: str | None = None, progress: bool = False) -> dict:
+    """Evaluate a fine-tuned model on a dataset dir; returns the result record written by ``alp evaluate``."""
+    from alp.downstream.depth import evaluate_depth
+    from alp.downstream.detection import evaluate_detection
+    from alp.downstream.engine import code_version, resolve_device
+
+    dev = resolve_device(device)
+    task, net, cfg, path = load_trained(model, dev)
+    ds = open_dataset(data, task)
+    ec = cfg["eval"]
+    bs = int(batch_size or ec["batch_size"])
+    if task == "detect":
+        metrics = evaluate_detection(net, ds, dev, batch_size=bs, backend=backend or ec["backend"], progress=progress)
+    else:
+        metrics = evaluate_depth(net, ds, dev, image_size=cfg.get("image_size"), batch_size=bs, progress=progress)
+    if metrics["n_images"] != len(ds):  # evaluate_* raise already; a second guard costs nothing
+        raise RuntimeError(f"evaluated {metrics['n_images']} of {len(ds)} images")
+    return {
+        "task": task, "split": split, "model": str(path.resolve()), "data": str(Path(data).resolve()),
+        "n_images": metrics["n_images"], "metrics": metrics, "device": str(dev),
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "code_version": code_version(), "config": cfg,
+    }
+
+
+def summary_line(record: dict) -> str:
+    m = record["metrics"]
+    if record["task"] == "detect":
+        def f(v):
+            return "absent" if v is None else f"{v:.1f}"
+        per = ", ".join(f"{k} {f(v)}" for k, v in m["box_ap50_per_category"].items())
+        return (f"box AP50 {f(m['box_ap50'])}, mask AP50 {f(m['mask_ap50'])} on {m['n_images']} images "
+                f"({m['seconds_per_1000_images']:.1f} s/1000 images); box AP50 per category: {per}")
+    return (f"depth RMSE {m['rmse']:.3f} m (predicting the training mean: {m['rmse_mean_baseline']:.3f} m) "
+            f"on {m['n_images']} images ({m['seconds_per_1000_images']:.1f} s/1000 images)")
+
+
+# ----------------------------------------------------------------------------- pictures
+
+
+def show_predictions(model, data, out_png, *, num: int = 4, seed: int = 0, score_threshold: float = 0.5,
+                     device: str = "auto") -> Path:
+    """Render ``num`` images of ``data``: truth vs prediction (masks and boxes, or depth) side by side."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from alp.downstream.depth import predict_depth
+    from alp.downstream.detection import predict
+    from alp.downstream.engine import resolve_device
+    from alp.eval.show import depth_panel, overlay_instances
+
+    dev = resolve_device(device)
+    task, net, cfg, _ = load_trained(model, dev)
+    ds = open_dataset(data, task)
+    n = max(1, min(int(num), len(ds)))
+    picks = sorted(np.random.default_rng(seed).choice(len(ds), size=n, replace=False).tolist())
+    cols = 2 if task == "detect" else 3
+    h, w = ds[picks[0]][0].shape[-2:]
+    fig = Figure(figsize=(cols * 3.4, n * (3.4 * h / w + 0.4)), dpi=100)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(n, cols, squeeze=False)
+    for row, i in enumerate(picks):
+        image, target = ds[i]
+        iid = target["image_id"]
+        if task == "detect":
+            pred = predict(net, [image], dev)[0]
+            overlay_instances(axes[row, 0], image, target["boxes"], target["labels"], target["masks"],
+                              title=f"#{iid} truth ({len(target['labels'])})")
+            keep = pred["scores"] >= score_threshold
+            overlay_instances(axes[row, 1], image, pred["boxes"][keep], pred["labels"][keep], pred["masks"][keep],
+                              scores=pred["scores"][keep], title=f"prediction (score >= {score_threshold})")
+        else:
+            pred = predict_depth(net, [image], dev, cfg.get("image_size"))[0]
+            gt = target["depth"]
+            valid = gt > 0
+            vmax = float(torch.quantile(gt[valid], 0.99)) if bool(valid.any()) else None
+            overlay_instances(axes[row, 0], image, title=f"#{iid}")
+            depth_panel(axes[row, 1], gt, vmax=vmax, title="true depth (m)")
+            rmse = float(((pred - gt)[valid] ** 2).mean().sqrt()) if bool(valid.any()) else float("nan")
+            depth_panel(axes[row, 2], pred, vmax=vmax, title=f"predicted (RMSE {rmse:.2f} m)")
+    fig.tight_layout()
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_png.with_name(out_png.name + ".tmp")
+    fig.savefig(tmp, format="png")
+    os.replace(tmp, out_png)
+    return out_png
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def _cmd_finetune(args) -> int:
+    from alp.downstream.engine import torch_load
+
+    task = args.task
+    if args.resume:
+        if not args.out:
+            raise UserError("--resume needs --out RUN_DIR (the run to continue)")
+        run_dir = Path(args.out)
+        saved = run_dir / "config.yaml"
+        if not saved.is_file():
+            raise UserError(f"cannot resume: {saved} does not exist")
+        ck = torch_load(run_dir / "checkpoints" / "last.pt", "checkpoint to resume")
+        base = ck["config"]
+        extra = parse_overrides(args.overrides)
+        if args.data:
+            extra["data"] = args.data
+        if args.init:
+            extra["init"] = args.init
+        cfg = merge(base, extra)
+        flat_new, flat_old = _flatten(cfg), _flatten(base)
+        changed = [k for k in sorted(set(flat_new) | set(flat_old))
+                   if flat_new.get(k) != flat_old.get(k) and k != "train.max_steps"]
+        if changed:
+            raise UserError(f"--resume keeps the run's config; these differ from it: {', '.join(changed)} "
+                            "(only train.max_steps may change)")
+    else:
+        if not args.data:
+            raise UserError("finetune needs --data DIR (a dataset written by collect-eval or a collector)")
+        if not args.init:
+            raise UserError("finetune needs --init scratch|imagenet|PATH")
+        cfg = load_config(task, args.scale, [*args.overrides, f"data={args.data}", f"init={args.init}"])
+        run_dir = Path(args.out or f"runs/finetune/{task}-{_init_tag(args.init)}-{args.scale}")
+        if (run_dir / "checkpoints" / "last.pt").exists() or (run_dir / "model.pt").exists():
+            raise UserError(f"run dir {run_dir} already holds a run; pass --resume to continue it or another --out")
+    print(f"alp finetune {task}: run dir {run_dir}", file=sys.stderr)
+    res = finetune(task, cfg, run_dir, resume=args.resume, progress=not args.no_progress)
+    best = res["best"]
+    score = "" if best.get("step") is None else f"; picked step {best['step']} (validation {best['metrics']})"
+    if task == "detect" and best.get("metrics"):
+        score = f"; picked step {best['step']}: validation box AP50 {best['metrics']['box_ap50']}"
+    elif task == "depth" and best.get("metrics"):
+        score = f"; picked step {best['step']}: validation RMSE {best['metrics']['rmse']:.3f} m"
+    print(f"trained {res['step']} steps in {res['seconds']:.0f} s ({res['images_per_s']:.1f} images/s){score}; "
+          f"model: {run_dir / 'model.pt'}")
+    return 0
+
+
+def _cmd_evaluate(args) -> int:
+    data = args.data or DEFAULT_EVAL_DIR.format(split=args.split)
+    if not Path(data).exists():
+        raise UserError(f"evaluation data {data} does not exist; write it with "
+                        f"`alp collect-eval --split {args.split} --out {data}` or pass --data DIR")
+    rec = evaluate_model(args.model, data, split=args.split, device=args.device, batch_size=args.batch_size,
+                         backend=args.backend, progress=not args.no_progress)
+    out = Path(args.out) if args.out else resolve_model_path(args.model).parent / f"eval_{args.split}.json"
+    write_json_atomic(rec, out)
+    print(f"{args.split} split: {summary_line(rec)}; written {out}")
+    return 0
+
+
+def _cmd_show(args) -> int:
+    out = show_predictions(args.model, args.data, args.out, num=args.num, seed=args.seed,
+                           score_threshold=args.score_threshold, device=args.device)
+    print(f"written {out}")
+    return 0
+
+
+def add_commands(sub) -> None:
+    from alp.cli import add_scale_args
+
+    p = sub.add_parser("finetune", help="train a downstream model (Mask R-CNN or depth) on a labelled dataset",
+                       description="Fine-tune Mask R-CNN (detect) or a depth encoder-decoder (depth) whose backbone "
+                                   "starts from scratch, ImageNet, or an `alp pretrain` repr.pt.")
+    tasks = p.add_subparsers(dest="task", metavar="TASK", required=True)
+    for task, what in (("detect", "Mask R-CNN: boxes and instance masks"), ("depth", "depth in metres")):
+        t = tasks.add_parser(task, help=what, description=f"Fine-tune {what} (config alp/configs/{task}.yaml).")
+        t.add_argument("--data", help="training dataset dir (COCO + depth, as collectors write)")
+        t.add_argument("--init", help="scratch | imagenet | PATH to repr.pt or a compatible state dict")
+        t.add_argument("--out", help="run dir (default runs/finetune/TASK-INIT-SCALE)")
+        t.add_argument("--resume", action="store_true", help="continue the run in --out from checkpoints/last.pt")
+        t.add_argument("--no-progress", action="store_true", help="no progress bar")
+        add_scale_args(t)
+        t.set_defaults(func=_cmd_finetune)
+
+    p = sub.add_parser("evaluate", help="box/mask AP50 or depth RMSE of a fine-tuned model on an eval split",
+                       description="Evaluate a fine-tuned model on the Train Split or Test Split evaluation set; "
+                                   "writes a JSON record (metrics, model, data, config, code version).")
+    p.add_argument("model", help="run dir or model .pt file")
+    p.add_argument("--split", choices=["train", "test"], required=True)
+    p.add_argument("--data", help=f"eval dataset dir (default {DEFAULT_EVAL_DIR})")
+    p.add_argument("--out", help="JSON to write (default RUN_DIR/eval_SPLIT.json)")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--batch-size", type=int)
+    p.add_argument("--backend", choices=["pycocotools", "faster_coco_eval"])
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("show-predictions", help="picture of predicted vs true masks/boxes or depth",
+                       description="Render images of DATA with the truth beside MODEL's predictions.")
+    p.add_argument("model", help="run dir or model .pt file")
+    p.add_argument("data", help="dataset dir")
+    p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument("--num", type=int, default=4, help="images to show")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--score-threshold", type=float, default=0.5)
+    p.add_argument("--device", default="auto")
+    p.set_defaults(func=_cmd_show)
+
+
+def main(argv=None) -> int:  # pragma: no cover - `python -m alp.downstream.commands`
+    from alp.cli import main as cli_main
+
+    return cli_main(argv)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,266 @@
+"""Object detection + instance segmentation: torchvision Mask R-CNN with an FPN over ``M_repr``.
+
+The backbone body is ``alp.models.backbone.build_resnet_body`` (resnet18/34/50, any
+width), so ``model.backbone.body`` has plain torchvision ResNet keys and an ``alp
+pretrain`` export (``repr.pt``) loads into it strictly. 7 classes: background + the
+protocol's 6 categories (ids 1..6).
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from collections import Counter
+
+import torch
+import torch.nn as nn
+from torch.utils.data import DataLoader, Dataset, Subset
+from torchvision.models.detection import MaskRCNN
+from torchvision.models.detection.anchor_utils import AnchorGenerator
+from torchvision.models.detection.backbone_utils import BackboneWithFPN
+from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
+from torchvision.ops.misc import FrozenBatchNorm2d
+
+from alp.envs.categories import COCO_CATEGORIES, NUM_CLASSES
+from alp.errors import UserError
+from alp.eval.coco_eval import absent_categories, coco_ap50, coco_from_images, detections_to_coco
+from alp.models.backbone import Backbone, build_resnet_body
+from alp.downstream.engine import base_dataset, init_state_dict, load_body_state_dict
+
+STAGES = {"layer1": "0", "layer2": "1", "layer3": "2", "layer4": "3"}
+
+
+def freeze_batchnorm(module: nn.Module) -> nn.Module:
+    """Replace every BatchNorm2d by a FrozenBatchNorm2d holding its statistics (detectron2's default)."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.BatchNorm2d):
+            frozen = FrozenBatchNorm2d(child.num_features, eps=child.eps)
+            frozen.weight.copy_(child.weight.detach())
+            frozen.bias.copy_(child.bias.detach())
+            frozen.running_mean.copy_(child.running_mean)
+            frozen.running_var.copy_(child.running_var)
+            setattr(module, name, frozen)
+        else:
+            freeze_batchnorm(child)
+    return module
+
+
+def build_maskrcnn(arch: str = "resnet50", width: float = 1.0, norm: str = "bn", *, num_classes: int = NUM_CLASSES + 1,
+                   fpn_channels: int = 256, box_head_dim: int = 1024, mask_head_channels: int = 256,
+                   anchor_sizes=(16, 32, 64, 128, 256), aspect_ratios=(0.5, 1.0, 2.0), min_size: int = 256,
+                   max_size: int = 341, **kwargs) -> MaskRCNN:
+    """Mask R-CNN + FPN over an (optionally thin) ResNet body; ``kwargs`` go to torchvision's MaskRCNN.
+
+    Inputs are RGB in [0, 1]; the model's transform normalises with the ImageNet mean/std
+    (as :class:`alp.models.backbone.Backbone`) and resizes to ``min_size``/``max_size``.
+    ``anchor_sizes`` has one size per FPN level (P2..P6).
+    """
+    try:
+        body = build_resnet_body(arch, width, norm)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    backbone = BackboneWithFPN(body, return_layers=STAGES, in_channels_list=list(body.stage_channels),
+                               out_channels=fpn_channels, extra_blocks=LastLevelMaxPool())
+    if len(anchor_sizes) != 5:
+        raise UserError(f"model.anchor_sizes needs 5 sizes (one per FPN level P2..P6), got {list(anchor_sizes)}")
+    anchors = AnchorGenerator(tuple((int(s),) for s in anchor_sizes), (tuple(float(a) for a in aspect_ratios),) * 5)
+    return MaskRCNN(
+        backbone, num_classes=None, min_size=min_size, max_size=max_size,
+        image_mean=list(Backbone.MEAN), image_std=list(Backbone.STD), rpn_anchor_generator=anchors,
+        box_head=TwoMLPHead(fpn_channels * 7 * 7, box_head_dim),
+        box_predictor=FastRCNNPredictor(box_head_dim, num_classes),
+        mask_head=MaskRCNNHeads(fpn_channels, [mask_head_channels] * 4, 1),
+        mask_predictor=MaskRCNNPredictor(mask_head_channels, mask_head_channels, num_classes),
+        **kwargs)
+
+
+def body_of(model: MaskRCNN) -> nn.Module:
+    """The ResNet body inside Mask R-CNN (keys ``conv1.weight``, ``layer1.0.bn1.weight``...)."""
+    return model.backbone.body
+
+
+def maskrcnn_from_config(cfg: dict, load_init: bool = True) -> MaskRCNN:
+    """Build from a resolved ``detect`` config; with ``load_init`` load ``cfg["init"]`` into the body."""
+    m = dict(cfg["model"])
+    arch, width, norm, frozen = m.pop("arch"), float(m.pop("width")), m.pop("norm"), m.pop("frozen_bn")
+    model = build_maskrcnn(arch, width, norm, **m)
+    if load_init:
+        sd = init_state_dict(str(cfg["init"]), arch, width, cfg.get("init_file"))
+        if sd is not None:
+            load_body_state_dict(body_of(model), sd, what=f"init {cfg['init']}")
+    if frozen:
+        freeze_batchnorm(body_of(model))
+    return model
+
+
+# ----------------------------------------------------------------------------- data
+
+
+def collate(batch):
+    return tuple(zip(*batch))
+
+
+def _image_id(target) -> int:
+    return int(torch.as_tensor(target["image_id"]).reshape(-1)[0])
+
+
+def hflip(image: torch.Tensor, target: dict) -> tuple[torch.Tensor, dict]:
+    """Mirror an image ``[3, H, W]`` and its boxes (XYXY), masks ``[K, H, W]`` and depth ``[H, W]``."""
+    w = image.shape[-1]
+    t = dict(target)
+    if "boxes" in t:
+        b = t["boxes"].clone()
+        b[:, [0, 2]] = w - t["boxes"][:, [2, 0]]
+        t["boxes"] = b
+    for key in ("masks", "depth"):
+        if key in t:
+            t[key] = t[key].flip(-1)
+    return image.flip(-1), t
+
+
+def prepare_batch(batch, device: torch.device, flip_prob: float = 0.0, generator: torch.Generator | None = None):
+    """A collated ``(images, targets)`` batch -> lists on ``device``, randomly mirrored,
+    with degenerate boxes (zero width or height) dropped; keys Mask R-CNN does not use are removed."""
+    images, targets = batch
+    out_i, out_t = [], []
+    for img, tgt in zip(images, targets):
+        if flip_prob > 0 and float(torch.rand((), generator=generator)) < flip_prob:
+            img, tgt = hflip(img, tgt)
+        boxes = tgt["boxes"].reshape(-1, 4).float()
+        keep = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
+        t = {"boxes": boxes[keep].to(device), "labels": tgt["labels"][keep].to(device).long(),
+             "masks": tgt["masks"][keep].to(device, torch.uint8)}
+        out_i.append(img.to(device))
+        out_t.append(t)
+    return out_i, out_t
+
+
+def detection_loss(model: MaskRCNN, batch, device: torch.device, flip_prob: float = 0.5) -> dict:
+    images, targets = prepare_batch(batch, device, flip_prob)
+    parts = model(images, targets)
+    return {"loss": sum(parts.values()), **parts, "n_images": len(images)}
+
+
+def category_counts(dataset: Dataset) -> Counter:
+    """Instances per category id in ``dataset`` (from its annotations where it has them, else its targets)."""
+    base, indices = dataset, list(range(len(dataset)))
+    while isinstance(base, Subset):  # map subset indices down to the base dataset's
+        indices = [base.indices[i] for i in indices]
+        base = base.dataset
+    if hasattr(base, "annotations"):
+        return Counter(a["category_id"] for i in indices for a in base.annotations(i))
+    return Counter(int(c) for i in indices for c in base[i][1]["labels"].tolist())
+
+
+def warn_missing_categories(dataset: Dataset, what: str = "training data") -> list[str]:
+    counts = category_counts(dataset)
+    missing = [c["name"] for c in COCO_CATEGORIES if counts.get(c["id"], 0) == 0]
+    if missing:
+        warnings.warn(f"{what} has no instances of: {', '.join(missing)}; their AP will be reported as absent",
+                      stacklevel=2)
+    return missing
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+@torch.inference_mode()
+def predict(model: MaskRCNN, images: list[torch.Tensor], device: torch.device) -> list[dict]:
+    """Images ``[3, H, W]`` in [0, 1] -> per image ``boxes`` XYXY, ``scores``, ``labels``,
+    ``masks`` ``[N, 1, H, W]`` probabilities, on the CPU, in input pixel coordinates."""
+    model.eval()
+    outs = model([im.to(device) for im in images])
+    return [{k: v.cpu() for k, v in o.items()} for o in outs]
+
+
+@torch.inference_mode()
+def evaluate_detection(model: MaskRCNN, dataset: Dataset, device: torch.device, *, batch_size: int = 4,
+                       workers: int = 0, backend: str = "pycocotools", progress: bool = False) -> dict:
+    """Box and mask AP50 of ``model`` on every image of ``dataset``.
+
+    Ground truth is the dataset's own COCO file (``.coco``) where it has one, else its targets.
+    Raises if the number of images evaluated differs from ``len(dataset)``.
+    """
+    from tqdm import tqdm
+
+    if len(dataset) == 0:
+        raise UserError("the evaluation dataset has no images")
+    t0 = time.perf_counter()
+    loader = DataLoader(dataset, batch_size=batch_size, shuffle=False, num_workers=workers, collate_fn=collate)
+    base = base_dataset(dataset)
+    gt = getattr(base, "coco", None)
+    records, dets, ids = [], [], []
+    for images, targets in tqdm(loader, disable=not progress, desc="evaluate", dynamic_ncols=True):
+        for image, target, out in zip(images, targets, predict(model, list(images), device)):
+            iid = _image_id(target)
+            ids.append(iid)
+            dets += detections_to_coco(iid, out["boxes"].numpy(), out["scores"].numpy(), out["labels"].numpy(),
+                                       out["masks"].numpy())
+            if gt is None:
+                h, w = image.shape[-2:]
+                records.append({"id": iid, "height": h, "width": w, "boxes": target["boxes"].numpy(),
+                                "labels": target["labels"].numpy(), "masks": target["masks"].numpy()})
+    if len(ids) != len(dataset) or len(set(ids)) != len(ids):
+        raise RuntimeError(f"evaluated {len(ids)} images ({len(set(ids))} distinct ids) but the dataset has "
+                           f"{len(dataset)}: refusing to report metrics on a partial set")
+    if gt is None:
+        gt = coco_from_images(records, COCO_CATEGORIES)
+    infer_s = time.perf_counter() - t0
+    box = coco_ap50(gt, dets, "bbox", backend, image_ids=ids)
+    segm = coco_ap50(gt, dets, "segm", backend, image_ids=ids)
+    absent = absent_categories(box)
+    if absent:
+        warnings.warn(f"no ground-truth instances of {', '.join(absent)} in the evaluated images: "
+                      "their AP50 is reported as absent (null)", stacklevel=2)
+    seconds = time.perf_counter() - t0
+    return {
+        "n_images": len(ids),
+        "box_ap50": box["ap50"], "mask_ap50": segm["ap50"],
+        "box_ap": box["ap"], "mask_ap": segm["ap"],
+        "box_ap50_per_category": box["per_category"], "mask_ap50_per_category": segm["per_category"],
+        "absent_categories": absent,
+        "n_detections": len(dets),
+        "seconds": seconds, "inference_seconds": infer_s,
+        "seconds_per_1000_images": 1000 * seconds / len(ids),
+        "backend": backend,
+    }
+
+
+# ----------------------------------------------------------------------------- training
+
+
+def finetune_detection(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = False, progress: bool = True) -> dict:
+    """Train Mask R-CNN on ``dataset`` as ``cfg`` (a resolved ``detect`` config) says; files in ``run_dir``.
+
+    The checkpoint kept as ``model.pt`` is the one with the best box AP50 on a slice
+    (``train.val_fraction``) held out of ``dataset``; the evaluation splits are never seen.
+    """
+    from alp.downstream.engine import build_scheduler, fit, infinite_loader, resolve_device, split_train_val
+
+    tc = cfg["train"]
+    device = resolve_device(str(cfg["device"]))
+    torch.manual_seed(int(tc["seed"]))
+    train, val = split_train_val(dataset, float(tc["val_fraction"]), int(tc["seed"]), tc.get("val_max_images"))
+    warn_missing_categories(train)
+    model = maskrcnn_from_config(cfg, load_init=not resume)
+    params = [p for p in model.parameters() if p.requires_grad]
+    optimizer = torch.optim.SGD(params, lr=float(tc["lr"]), momentum=float(tc["momentum"]),
+                                weight_decay=float(tc["weight_decay"]))
+    scheduler = build_scheduler(optimizer, tc)
+    ec = cfg["eval"]
+
+    def validate(m):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # absent classes in a small slice are expected
+            return evaluate_detection(m, val, device, batch_size=int(ec["batch_size"]), backend=ec["backend"])
+
+    flip = float(tc["hflip"])
+    return fit(model, optimizer, scheduler, lambda m, b: detection_loss(m, b, device, flip),
+               lambda epoch: infinite_loader(train, int(tc["batch_size"]), collate, int(tc["workers"]),
+                                             int(tc["seed"]), epoch),
+               run_dir=run_dir, config=cfg, max_steps=int(tc["max_steps"]), device=device,
+               validate_fn=validate if val is not None else None, score_key="box_ap50",
+               val_every=int(tc["val_every"]), ckpt_every=int(tc["ckpt_every"]), log_every=int(tc["log_every"]),
+               amp=bool(tc["amp"]), clip_grad=float(tc["clip_grad"]), resume=resume, progress=progress,
+               task="detect")

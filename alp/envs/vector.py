@@ -1,0 +1,226 @@
+"""N DoomEnvs in worker processes, observations in shared memory, dead workers restarted.
+
+Why not ``gymnasium.vector.AsyncVectorEnv``: it has the shared-memory pipe design we
+want but cannot replace a worker that dies (ViZDoom crashes with many processes and
+grows memory in long runs, #355/#484); the whole vector env is then lost. Here a dead
+worker is restarted, its episode reset, and the other workers carry on.
+
+API (gymnasium ``VectorEnv``, autoreset mode SAME_STEP): ``step`` returns the first
+observation of the next episode for an env whose episode just ended, with its last
+pose in ``info["final_pose"]``. ``infos`` is a dict of arrays over envs: ``pose``
+[N, 3], ``scene``, ``episode_id``, ``step``, ``blocked``, ``objects`` (object array of
+lists), ``episode_end``, ``worker_restarted``; with labels: ``depth`` [N, H, W] metres
+and ``instances`` [N, H, W].
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import traceback
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from alp.envs.doom_env import make_env
+
+_BUFFERS = {"rgb": np.uint8, "depth": np.float32, "instances": np.int32}
+
+
+def _views(shared: dict, shapes: dict, i: int | None = None) -> dict[str, np.ndarray]:
+    out = {}
+    for k, arr in shared.items():
+        v = np.frombuffer(arr, dtype=_BUFFERS[k]).reshape(shapes[k])
+        out[k] = v if i is None else v[i]
+    return out
+
+
+def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: dict) -> None:
+    buf = _views(shared, shapes, index)
+    env = None
+    try:
+        env = make_env(env_cfg)
+
+        def publish(obs, info, extra):
+            buf["rgb"][...] = obs["rgb"]
+            if "depth" in buf:
+                buf["depth"][...] = info.pop("depth")
+                buf["instances"][...] = info.pop("instances")
+            info.update(extra)
+            return info
+
+        first = True
+        while True:
+            cmd, arg = pipe.recv()
+            if cmd == "reset":
+                obs, info = env.reset(seed=seed if first else None, options=arg)
+                first = False
+                pipe.send(("ok", publish(obs, info, {"episode_end": False})))
+            elif cmd == "step":
+                obs, rew, term, trunc, info = env.step(arg)
+                extra = {"episode_end": bool(term or trunc), "reward": rew, "terminated": term, "truncated": trunc}
+                if term or trunc:
+                    extra["final_pose"] = info["pose"]
+                    obs, info = env.reset()
+                pipe.send(("ok", publish(obs, info, extra)))
+            elif cmd == "crash":  # for tests: die the way a segfaulting ViZDoom does
+                import os
+
+                os._exit(1)
+            elif cmd == "close":
+                break
+    except (KeyboardInterrupt, EOFError):
+        pass
+    except Exception:
+        try:
+            pipe.send(("error", traceback.format_exc()))
+        except Exception:
+            pass
+    finally:
+        if env is not None:
+            env.close()
+
+
+class DoomVectorEnv(gym.vector.VectorEnv):
+    """``num_envs`` DoomEnvs; worker ``i`` is seeded with ``seed + i`` (and re-seeded
+    ``seed + i + 100003 * restarts`` after a restart, so a restart is reproducible too)."""
+
+    metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+
+    def __init__(self, env_cfg: dict, num_envs: int, seed: int = 0, context: str = "spawn", timeout: float = 120.0):
+        probe = make_env(env_cfg)  # validates the config here, with a clear error, and gives spaces
+        self.single_observation_space = probe.observation_space
+        self.single_action_space = probe.action_space
+        self.labels = probe.labels
+        probe.close()
+        self.num_envs = int(num_envs)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = gym.spaces.MultiDiscrete([3] * self.num_envs)
+        self.env_cfg, self.seed, self.timeout = dict(env_cfg), int(seed), timeout
+        self._ctx = mp.get_context(context)
+        h, w, _ = self.single_observation_space["rgb"].shape
+        self._shapes = {"rgb": (self.num_envs, h, w, 3)}
+        if self.labels:
+            self._shapes.update(depth=(self.num_envs, h, w), instances=(self.num_envs, h, w))
+        self._shared = {k: self._ctx.RawArray("b", int(np.prod(s)) * np.dtype(_BUFFERS[k]).itemsize)
+                        for k, s in self._shapes.items()}
+        self._bufs = _views(self._shared, self._shapes)
+        self.restarts = np.zeros(self.num_envs, dtype=np.int64)
+        self._procs: list = [None] * self.num_envs
+        self._pipes: list = [None] * self.num_envs
+        for i in range(self.num_envs):
+            self._start(i)
+        self.closed = False
+
+    # ---- workers --------------------------------------------------------------------
+    def _start(self, i: int) -> None:
+        parent, child = self._ctx.Pipe()
+        seed = self.seed + i + 100003 * int(self.restarts[i])
+        p = self._ctx.Process(target=_worker, args=(i, self.env_cfg, seed, child, self._shared, self._shapes),
+                              daemon=True, name=f"alp-doom-{i}")
+        p.start()
+        child.close()
+        self._procs[i], self._pipes[i] = p, parent
+
+    def _recv(self, i: int) -> tuple[str, Any]:
+        pipe = self._pipes[i]
+        try:
+            if not pipe.poll(self.timeout):
+                return "dead", None
+            return pipe.recv()
+        except (EOFError, ConnectionResetError, BrokenPipeError, OSError):
+            return "dead", None
+
+    def _send(self, i: int, msg) -> bool:
+        try:
+            self._pipes[i].send(msg)
+            return True
+        except (BrokenPipeError, ConnectionResetError, OSError):
+            return False
+
+    def _restart(self, i: int) -> dict:
+        p = self._procs[i]
+        if p is not None and p.is_alive():
+            p.kill()
+        if p is not None:
+            p.join(timeout=5)
+        self.restarts[i] += 1
+        self._start(i)
+        self._send(i, ("reset", None))
+        status, info = self._recv(i)
+        if status != "ok":
+            raise RuntimeError(f"worker {i} failed again after a restart: {info}")
+        info.update(episode_end=True, worker_restarted=True, truncated=True)
+        return info
+
+    def _gather(self, results: list[dict]) -> dict[str, Any]:
+        n = self.num_envs
+        infos: dict[str, Any] = {
+            "pose": np.stack([r["pose"] for r in results]),
+            "scene": np.array([r["scene"] for r in results], dtype=object),
+            "episode_id": np.array([r["episode_id"] for r in results]),
+            "step": np.array([r["step"] for r in results]),
+            "blocked": np.array([r.get("blocked", False) for r in results]),
+            "episode_end": np.array([r.get("episode_end", False) for r in results]),
+            "worker_restarted": np.array([r.get("worker_restarted", False) for r in results]),
+            "final_pose": np.stack([np.asarray(r.get("final_pose", np.full(3, np.nan))) for r in results]),
+        }
+        objects = np.empty(n, dtype=object)
+        for i, r in enumerate(results):
+            objects[i] = r.get("objects", [])
+        infos["objects"] = objects
+        if self.labels:
+            # Copies: the shared buffers are overwritten by the next step.
+            infos["depth"] = self._bufs["depth"].copy()
+            infos["instances"] = self._bufs["instances"].copy()
+        return infos
+
+    # ---- VectorEnv API ---------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.seed = int(seed)
+            for i in range(self.num_envs):  # re-seed: fresh workers with the new seeds
+                self._procs[i].kill()
+                self._procs[i].join(timeout=5)
+                self._start(i)
+        results = []
+        for i in range(self.num_envs):
+            self._send(i, ("reset", options))
+        for i in range(self.num_envs):
+            status, info = self._recv(i)
+            if status == "error":
+                raise RuntimeError(f"worker {i} failed:\n{info}")
+            results.append(info if status == "ok" else self._restart(i))
+        return {"rgb": self._bufs["rgb"].copy()}, self._gather(results)
+
+    def step(self, actions):
+        actions = np.asarray(actions).reshape(self.num_envs)
+        sent = [self._send(i, ("step", int(a))) for i, a in enumerate(actions)]
+        results = []
+        for i in range(self.num_envs):
+            status, info = self._recv(i) if sent[i] else ("dead", None)
+            if status == "error":
+                raise RuntimeError(f"worker {i} failed:\n{info}")
+            results.append(info if status == "ok" else self._restart(i))
+        infos = self._gather(results)
+        rewards = np.array([r.get("reward", 0.0) for r in results], dtype=np.float32)
+        terminated = np.array([r.get("terminated", False) for r in results])
+        truncated = np.array([r.get("truncated", False) for r in results])
+        return {"rgb": self._bufs["rgb"].copy()}, rewards, terminated, truncated, infos
+
+    def kill_worker(self, i: int) -> None:
+        """Kill worker ``i`` abruptly (SIGKILL), as a crash would; for tests and drills."""
+        self._procs[i].kill()
+        self._procs[i].join(timeout=5)
+
+    def worker_pids(self) -> list[int]:
+        return [p.pid for p in self._procs]
+
+    def close_extras(self, **kwargs):
+        for i in range(self.num_envs):
+            self._send(i, ("close", None))
+        for p in self._procs:
+            if p is not None:
+                p.join(timeout=5)
+                if p.is_alive():
+                    p.kill()
+        self.closed = True

@@ -1,0 +1,176 @@
+"""COCO box / mask AP50 (the paper's ObjDet and InstSeg metrics).
+
+AP50 is COCO average precision at IoU 0.5 over area "all" and 100 detections per
+image, reported in percent (0-100), as the paper's tables. Two interchangeable
+back ends: ``pycocotools`` (the reference) and ``faster_coco_eval`` (a C++ port);
+``tests/test_eval_metrics.py`` checks that they agree.
+
+A category with no ground-truth instance in the evaluated images has no AP: it is
+reported as ``None`` ("absent"), never as 0, and the mean AP50 is over the
+categories present (as COCO's own summary does).
+"""
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import warnings
+from typing import Iterable
+
+import numpy as np
+import pycocotools.mask as mask_utils
+from pycocotools.coco import COCO
+from pycocotools.cocoeval import COCOeval
+
+from alp.errors import UserError
+
+BACKENDS = ("pycocotools", "faster_coco_eval")
+IOU_TYPES = ("bbox", "segm")
+
+
+def encode_masks(masks: np.ndarray) -> list[dict]:
+    """Binary masks ``[N, H, W]`` (any dtype, nonzero = on) -> COCO RLEs with str counts."""
+    if masks.shape[0] == 0:
+        return []
+    rles = mask_utils.encode(np.asfortranarray((masks > 0).astype(np.uint8).transpose(1, 2, 0)))  # [H, W, N]
+    for r in rles:
+        r["counts"] = r["counts"].decode("ascii")
+    return rles
+
+
+def xyxy_to_xywh(boxes: np.ndarray) -> np.ndarray:
+    """``[N, 4]`` XYXY -> COCO's XYWH."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    return np.concatenate([boxes[:, :2], boxes[:, 2:] - boxes[:, :2]], axis=1)
+
+
+def detections_to_coco(image_id: int, boxes, scores, labels, masks=None, mask_threshold: float = 0.5) -> list[dict]:
+    """One image's predictions -> COCO result dicts.
+
+    boxes ``[N, 4]`` XYXY pixels, scores ``[N]``, labels ``[N]`` category ids,
+    masks ``[N, H, W]`` (or ``[N, 1, H, W]``) probabilities, thresholded at ``mask_threshold``.
+    """
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+    labels = np.asarray(labels).reshape(-1)
+    out = [{"image_id": int(image_id), "category_id": int(c), "bbox": [float(v) for v in b], "score": float(s)}
+           for b, s, c in zip(xyxy_to_xywh(boxes), scores, labels)]
+    if masks is not None:
+        masks = np.asarray(masks)
+        if masks.ndim == 4:  # [N, 1, H, W] -> [N, H, W]
+            masks = masks[:, 0]
+        for det, rle in zip(out, encode_masks(masks >= mask_threshold)):
+            det["segmentation"] = rle
+    return out
+
+
+def coco_from_images(images: Iterable[dict], categories: list[dict]) -> COCO:
+    """A ground-truth COCO object from ``{"id", "height", "width", "boxes" [K,4] XYXY,
+    "labels" [K], "masks" [K,H,W] (optional)}`` records (tests, and datasets without a ``.coco``)."""
+    ds = {"images": [], "annotations": [], "categories": copy.deepcopy(categories)}
+    ann_id = 1
+    for img in images:
+        ds["images"].append({"id": int(img["id"]), "height": int(img["height"]), "width": int(img["width"])})
+        boxes = np.asarray(img["boxes"], dtype=np.float64).reshape(-1, 4)
+        masks = img.get("masks")
+        rles = encode_masks(np.asarray(masks)) if masks is not None else [None] * len(boxes)
+        for box, label, rle in zip(xyxy_to_xywh(boxes), np.asarray(img["labels"]).reshape(-1), rles):
+            ann = {"id": ann_id, "image_id": int(img["id"]), "category_id": int(label),
+                   "bbox": [float(v) for v in box], "iscrowd": 0}
+            if rle is not None:
+                ann["segmentation"] = rle
+                ann["area"] = float(mask_utils.area(rle))
+            else:
+                ann["area"] = float(box[2] * box[3])
+            ds["annotations"].append(ann)
+            ann_id += 1
+    return coco_from_dict(ds)
+
+
+def coco_from_dict(dataset: dict) -> COCO:
+    coco = COCO()
+    coco.dataset = dataset
+    with contextlib.redirect_stdout(io.StringIO()):
+        coco.createIndex()
+    return coco
+
+
+def _load_results(gt, detections: list[dict], make_empty):
+    if not detections:
+        return make_empty({"images": list(gt.dataset["images"]), "categories": list(gt.dataset["categories"]),
+                           "annotations": []})
+    with contextlib.redirect_stdout(io.StringIO()):
+        return gt.loadRes(copy.deepcopy(detections))  # loadRes writes ids/areas into its input
+
+
+def _evaluator(backend: str, gt: COCO, detections: list[dict], iou_type: str):
+    if backend == "pycocotools":
+        return COCOeval(gt, _load_results(gt, detections, coco_from_dict), iou_type)
+    if backend == "faster_coco_eval":
+        import faster_coco_eval
+
+        fgt = faster_coco_eval.COCO(copy.deepcopy(gt.dataset))
+        fdt = _load_results(fgt, detections, lambda d: faster_coco_eval.COCO(d))
+        return faster_coco_eval.COCOeval_faster(fgt, fdt, iou_type, print_function=lambda *a, **k: None)
+    raise UserError(f"unknown COCO evaluation backend {backend!r}; valid: {', '.join(BACKENDS)}")
+
+
+def coco_ap50(gt: COCO, detections: list[dict], iou_type: str = "bbox", backend: str = "pycocotools",
+              image_ids: Iterable[int] | None = None) -> dict:
+    """COCO evaluation of ``detections`` against ``gt`` at IoU 0.5.
+
+    Returns ``{"ap50": float | None, "ap": float | None (IoU .50:.95),
+    "per_category": {name: float | None}, "n_images": int, "n_detections": int}``, AP in percent.
+    ``image_ids`` restricts the evaluation (default: every image of ``gt``).
+    """
+    if iou_type not in IOU_TYPES:
+        raise UserError(f"unknown iou_type {iou_type!r}; valid: {', '.join(IOU_TYPES)}")
+    if iou_type == "segm":
+        # Match loadRes's mask branch: area from the mask, not from a box.
+        detections = [{k: v for k, v in d.items() if k != "bbox"} for d in detections]
+        missing = sum("segmentation" not in d for d in detections)
+        if missing:
+            raise UserError(f"{missing} detections have no 'segmentation' for mask AP")
+    ids = sorted(int(i) for i in (image_ids if image_ids is not None else gt.getImgIds()))
+    unknown = sorted(set(ids) - set(gt.getImgIds()))
+    if unknown:
+        raise UserError(f"image ids not in the ground truth: {unknown[:5]}")
+    det_ids = {d["image_id"] for d in detections}
+    stray = sorted(det_ids - set(ids))
+    if stray:
+        raise UserError(f"detections for images outside the evaluated set: {stray[:5]}")
+    ev = _evaluator(backend, gt, detections, iou_type)
+    ev.params.imgIds = ids
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ev.evaluate()
+        ev.accumulate()
+    precision = np.asarray(ev.eval["precision"])  # [T iou, R recall, K cat, A area, M maxDets]
+    iou_thrs = np.asarray(ev.params.iouThrs)
+    t50 = int(np.argmin(np.abs(iou_thrs - 0.5)))
+    area = list(ev.params.areaRngLbl).index("all")
+    cat_ids = list(ev.params.catIds)
+    names = {c["id"]: c["name"] for c in gt.dataset["categories"]}
+    per_cat: dict[str, float | None] = {}
+    per_cat_all: list[float] = []
+    for k, cid in enumerate(cat_ids):
+        p = precision[t50, :, k, area, -1]
+        p = p[p > -1]
+        per_cat[names.get(cid, str(cid))] = float(100 * p.mean()) if p.size else None
+        pa = precision[:, :, k, area, -1]
+        pa = pa[pa > -1]
+        if pa.size:
+            per_cat_all.append(float(pa.mean()))
+    present = [v for v in per_cat.values() if v is not None]
+    return {
+        "ap50": float(np.mean(present)) if present else None,
+        "ap": float(100 * np.mean(per_cat_all)) if per_cat_all else None,
+        "per_category": per_cat,
+        "n_images": len(ids),
+        "n_detections": len(detections),
+    }
+
+
+def absent_categories(result: dict) -> list[str]:
+    """Names of the categories a :func:`coco_ap50` result reports as absent."""
+    return [name for name, ap in result["per_category"].items() if ap is None]

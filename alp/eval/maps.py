@@ -1,0 +1,120 @@
+"""Top-down maps (walls from the sector lines), sampled poses, trajectories, coverage."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from alp.envs.geometry import MapGeometry, load_geometry
+
+
+class CoverageTracker:
+    """Share of a scene's free reachable floor cells visited within ``radius`` map units.
+
+    ``update(pose)`` marks the cells around the agent and returns coverage in [0, 1];
+    ``reset()`` starts a new episode. ``radius`` 64 units (2 m) counts the floor the agent
+    stood near, a proxy for "seen or visited" that needs no ray casting.
+    """
+
+    def __init__(self, scene: str | MapGeometry, radius: float = 64.0):
+        self.geo = load_geometry(scene) if isinstance(scene, str) else scene
+        self.radius = float(radius)
+        self.total = int(self.geo.free.sum())
+        r = int(np.ceil(radius / self.geo.cell))
+        oy, ox = np.mgrid[-r:r + 1, -r:r + 1]
+        keep = (ox ** 2 + oy ** 2) * self.geo.cell ** 2 <= radius ** 2
+        self._offsets = np.stack([oy[keep], ox[keep]], 1)
+        self.reset()
+
+    def reset(self) -> None:
+        self.visited = np.zeros_like(self.geo.free)
+
+    def update(self, pose) -> float:
+        ix = int((pose[0] - self.geo.grid_origin[0]) // self.geo.cell)
+        iy = int((pose[1] - self.geo.grid_origin[1]) // self.geo.cell)
+        cells = self._offsets + (iy, ix)
+        ny, nx = self.visited.shape
+        ok = (cells[:, 0] >= 0) & (cells[:, 0] < ny) & (cells[:, 1] >= 0) & (cells[:, 1] < nx)
+        self.visited[cells[ok, 0], cells[ok, 1]] = True
+        return self.coverage
+
+    @property
+    def coverage(self) -> float:
+        return float((self.visited & self.geo.free).sum()) / max(self.total, 1)
+
+
+def draw_map(ax, geo: MapGeometry, show_free: bool = True, show_objects: bool = True) -> None:
+    """Walls (one-sided lines) black, steps and openings grey, free reachable floor shaded."""
+    from matplotlib.collections import LineCollection
+
+    from alp.envs.categories import CATEGORY_NAMES, category_of
+
+    if show_free and geo.free is not None:
+        x0, y0 = geo.grid_origin
+        ny, nx = geo.free.shape
+        ax.imshow(geo.free, origin="lower", extent=(x0, x0 + nx * geo.cell, y0, y0 + ny * geo.cell),
+                  cmap="Greens", alpha=0.35, vmin=0, vmax=1.5, interpolation="nearest")
+    one = geo.back < 0
+    segs = geo.seg.reshape(-1, 2, 2)
+    ax.add_collection(LineCollection(segs[~one], colors="0.65", linewidths=0.5))
+    ax.add_collection(LineCollection(segs[one], colors="k", linewidths=0.8))
+    if show_objects and geo.objects:
+        colours = {1: "tab:red", 2: "tab:gray", 3: "tab:green", 4: "gold", 5: "tab:brown", 6: "tab:cyan"}
+        for cid, name in CATEGORY_NAMES.items():
+            pts = np.array([(x, y) for n, x, y in geo.objects if category_of(n) == cid]).reshape(-1, 2)
+            if len(pts):
+                ax.scatter(pts[:, 0], pts[:, 1], s=6, c=colours[cid], label=name, zorder=3)
+    x0, y0, x1, y1 = geo.bounds
+    ax.set_xlim(x0 - 32, x1 + 32)
+    ax.set_ylim(y0 - 32, y1 + 32)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def draw_poses(ax, poses: np.ndarray, colour="tab:blue", arrow: float = 48.0, label: str | None = None) -> None:
+    """Poses [N, 3] (x, y, heading deg) as dots with heading arrows."""
+    poses = np.asarray(poses, dtype=float).reshape(-1, 3)
+    if not len(poses):
+        return
+    h = np.deg2rad(poses[:, 2])
+    ax.quiver(poses[:, 0], poses[:, 1], np.cos(h) * arrow, np.sin(h) * arrow, color=colour, angles="xy",
+              scale_units="xy", scale=1, width=0.003, zorder=4)
+    ax.scatter(poses[:, 0], poses[:, 1], s=8, c=colour, zorder=5, label=label)
+
+
+def save_figure(fig, out_png: str | os.PathLike) -> Path:
+    out = Path(out_png)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    os.replace(tmp, out)
+    return out
+
+
+def render_scene_maps(poses_by_scene: dict[str, np.ndarray], out_png, trajectories: bool = False,
+                      cols: int = 3, title: str | None = None) -> Path:
+    """One panel per scene: the map, with poses (dots + headings) or trajectories (lines)."""
+    from matplotlib.figure import Figure
+
+    scenes = sorted(poses_by_scene)
+    rows = int(np.ceil(len(scenes) / cols)) or 1
+    fig = Figure(figsize=(4.2 * min(cols, len(scenes) or 1), 4.2 * rows))
+    for k, scene in enumerate(scenes):
+        ax = fig.add_subplot(rows, min(cols, len(scenes)), k + 1)
+        geo = load_geometry(scene)
+        draw_map(ax, geo)
+        data = poses_by_scene[scene]
+        if trajectories:
+            cmap = __import__("matplotlib").colormaps["tab10"]
+            for j, traj in enumerate(data):
+                traj = np.asarray(traj).reshape(-1, 3)
+                ax.plot(traj[:, 0], traj[:, 1], "-", lw=1.0, color=cmap(j % 10), zorder=4)
+                ax.scatter(traj[:1, 0], traj[:1, 1], marker="o", s=14, color=cmap(j % 10), zorder=5)
+        else:
+            draw_poses(ax, data)
+        ax.set_title(f"{scene} ({len(data)})", fontsize=9)
+    if title:
+        fig.suptitle(title)
+    return save_figure(fig, out_png)
