@@ -44,7 +44,7 @@ def collect_eval(env_cfg: dict, scenes: str | list[str], images_per_scene: int, 
                     if k < done:
                         k += 1
                         continue
-                    obs, inf = env.reset(options={"scene": spec.name, "pose": pose})
+                    obs, inf = env.reset(options={"scene": spec.name, "pose": pose, "engine_seed": k})
                     writer.add(obs["rgb"], inf["depth"], inf["instances"], inf["objects"],
                                meta={"scene": spec.name, "pose": [float(v) for v in inf["pose"]],
                                      "seed": [seed, s, i], "source": "eval"})

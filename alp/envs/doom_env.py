@@ -63,13 +63,16 @@ class DoomEnv(gym.Env):
             self.reset(seed=seed)
 
     # ---- engine ---------------------------------------------------------------------
-    def _ensure_game(self, spec) -> None:
+    def _ensure_game(self, spec, engine_seed: int) -> None:
         if self._game is None:
             self._game = make_game(spec, self.resolution, depth=self.labels, labels=self.labels, info=False)
             self._map = None
         if self._map != spec.name:
             self._game.set_doom_map(spec.map)
             self._map = spec.name
+        # The engine's own RNG drives flickering lights and sprite animation: seed it per
+        # episode so a frame depends only on our seeds, not on the process's history.
+        self._game.set_seed(int(engine_seed) % (2**31))
         self._game.new_episode()
         self._game.make_action([0, 0], FREEZE_TICS)
 
@@ -100,7 +103,8 @@ class DoomEnv(gym.Env):
         else:
             spec = self.scenes[int(rng.integers(len(self.scenes)))]
         self.geometry = load_geometry(spec.name)
-        self._ensure_game(spec)
+        engine_seed = options.get("engine_seed", int(rng.integers(2**31)))
+        self._ensure_game(spec, engine_seed)
         if "pose" in options:
             x, y, heading = (float(v) for v in options["pose"])
         else:
@@ -108,6 +112,7 @@ class DoomEnv(gym.Env):
         self._episode += 1
         self._step = 0
         self._pose = np.array([x, y, heading % 360.0])
+        self._sector = int(self.geometry.sector_at(x, y)[0])
         self._warp(x, y)
         self._set_heading(self._pose[2])
         return self._observe(blocked=False)
@@ -118,7 +123,9 @@ class DoomEnv(gym.Env):
         a = int(action)
         blocked = False
         if a == FORWARD:
-            x, y, blocked = self.geometry.move(self._pose[0], self._pose[1], self._pose[2], self.forward_units)
+            x, y, blocked = self.geometry.move(self._pose[0], self._pose[1], self._pose[2], self.forward_units,
+                                               sector=self._sector)
+            self._sector = self.geometry.last_sector
             self._pose[:2] = (x, y)
             self._warp(x, y)
             self._game.make_action([0, 0], 1)

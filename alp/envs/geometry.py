@@ -169,28 +169,92 @@ class MapGeometry:
             ok &= ~blocked
         return ok
 
-    def move(self, x: float, y: float, heading_deg: float, distance: float, step: float = 2.0) -> tuple[float, float, bool]:
+    BUCKET = 64.0  # map units per side of the line-lookup buckets
+
+    def _buckets(self) -> dict:
+        """{(bx, by): [line indices]} for lines whose box (grown by the player radius) meets the bucket."""
+        if getattr(self, "_bk", None) is None:
+            bk: dict = {}
+            B, r = self.BUCKET, PLAYER_RADIUS + 1.0
+            for k, (x1, y1, x2, y2) in enumerate(self.seg.tolist()):
+                for bx in range(int((min(x1, x2) - r) // B), int((max(x1, x2) + r) // B) + 1):
+                    for by in range(int((min(y1, y2) - r) // B), int((max(y1, y2) + r) // B) + 1):
+                        bk.setdefault((bx, by), []).append(k)
+            self._bk = bk
+            # Per-line tuples for the pure-Python hot loop below.
+            self._lines_py = [(x1, y1, x2, y2, int(f), int(b), bool(bl)) for (x1, y1, x2, y2), f, b, bl in
+                              zip(self.seg.tolist(), self.front.tolist(), self.back.tolist(), self.blocking.tolist())]
+        return self._bk
+
+    def move(self, x: float, y: float, heading_deg: float, distance: float, sector: int | None = None,
+             step: float = 2.0) -> tuple[float, float, bool]:
         """Slide-free straight move: returns (x', y', blocked).
 
         Advances in ``step``-unit increments (smaller than the 32-unit box, so no line is
         jumped over) and stops at the last free position, as the engine stops the player.
+        ``last_sector`` is set to the sector of the returned position. The floor height used for steps is that of the sector the player is in, updated
+        as the path crosses two-sided lines. This runs every forward step, so it is
+        plain Python over the few lines in nearby buckets rather than numpy over the map
+        (numpy's per-call overhead was most of an env step).
         """
-        h = np.deg2rad(heading_deg)
-        n = max(1, int(np.ceil(distance / step)))
-        t = np.linspace(0.0, distance, n + 1)[1:]
-        px, py = x + t * np.cos(h), y + t * np.sin(h)
-        # Heights change along the way (steps, drops): sample i is judged at the floor
-        # the player stood on at sample i-1.
-        secs = self.sector_at(np.concatenate([[x], px]), np.concatenate([[y], py]))
-        z = np.where(secs[:-1] >= 0, self.floors[np.maximum(secs[:-1], 0)], 0.0)
-        free = (secs[1:] >= 0) & self.is_free(px, py, z)
-        free = np.cumprod(free).astype(bool)  # stop at the first blocked sample
-        if free.all():
-            return float(px[-1]), float(py[-1]), False
-        last = int(np.argmin(free)) - 1
-        if last < 0:
-            return float(x), float(y), True
-        return float(px[last]), float(py[last]), True
+        import math
+
+        bk = self._buckets()
+        if sector is None:
+            sector = int(self.sector_at(x, y)[0])
+        h = math.radians(heading_deg)
+        c, s_ = math.cos(h), math.sin(h)
+        ex, ey = x + distance * c, y + distance * s_
+        B = self.BUCKET
+        cand: set = set()
+        for bx in range(int(min(x, ex) // B), int(max(x, ex) // B) + 1):
+            for by in range(int(min(y, ey) // B), int(max(y, ey) // B) + 1):
+                cand.update(bk.get((bx, by), ()))
+        lines = [self._lines_py[k] for k in cand]
+        floors, ceils = self.floors, self.ceilings
+        r = PLAYER_RADIUS
+        n = max(1, int(math.ceil(distance / step)))
+        px, py, sec = x, y, sector
+        for i in range(1, n + 1):
+            t = distance * i / n
+            qx, qy = x + t * c, y + t * s_
+            z = floors[sec] if sec >= 0 else 0.0
+            new_sec = sec
+            blocked = False
+            for (x1, y1, x2, y2, f, b, bl) in lines:
+                dx, dy = x2 - x1, y2 - y1
+                # Did the centre cross this line on the way (to track the sector)?
+                s0 = dx * (py - y1) - dy * (px - x1)
+                s1 = dx * (qy - y1) - dy * (qx - x1)
+                if b >= 0 and (s0 > 0) != (s1 > 0) and s1 != 0:
+                    a0 = (qx - px) * (y1 - py) - (qy - py) * (x1 - px)
+                    a1 = (qx - px) * (y2 - py) - (qy - py) * (x2 - px)
+                    if (a0 > 0) != (a1 > 0):
+                        new_sec = b if new_sec == f else f
+                # Does the box touch it (P_BoxOnLineSide)?
+                if min(x1, x2) >= qx + r or max(x1, x2) <= qx - r or min(y1, y2) >= qy + r or max(y1, y2) <= qy - r:
+                    continue
+                c1 = dx * (qy - r - y1) - dy * (qx - r - x1)
+                c2 = dx * (qy - r - y1) - dy * (qx + r - x1)
+                c3 = dx * (qy + r - y1) - dy * (qx - r - x1)
+                c4 = dx * (qy + r - y1) - dy * (qx + r - x1)
+                lo, hi = min(c1, c2, c3, c4), max(c1, c2, c3, c4)
+                if not (lo < 0 < hi or 0 in (c1, c2, c3, c4)):
+                    continue
+                if b < 0 or bl:
+                    blocked = True
+                    break
+                top_floor = max(floors[f], floors[b])
+                low_ceil = min(ceils[f], ceils[b])
+                if low_ceil - top_floor < PLAYER_HEIGHT or top_floor - z > MAX_STEP or low_ceil - z < PLAYER_HEIGHT:
+                    blocked = True
+                    break
+            if blocked:
+                self.last_sector = sec
+                return float(px), float(py), True
+            px, py, sec = qx, qy, new_sec
+        self.last_sector = sec
+        return float(px), float(py), False
 
     def floor_at(self, x: float, y: float) -> float:
         s = self.sector_at(x, y)[0]
