@@ -80,13 +80,16 @@ def instance_labels(labels_buffer: np.ndarray, labels, min_side: float = MIN_BOX
         y1 = min(int(lab.y + lab.height) + 2, labels_buffer.shape[0])
         if x1 <= x0 or y1 <= y0:
             continue
-        sub = labels_buffer[y0:y1, x0:x1] == lab.value
-        mask = np.zeros(labels_buffer.shape, dtype=bool)
-        mask[y0:y1, x0:x1] = sub
-        box = tight_box(mask)
-        if box is None or not keep_mask(mask, box, min_side, min_fill):
+        sub = labels_buffer[y0:y1, x0:x1] == lab.value  # the mask, inside the box only
+        box = tight_box(sub)
+        if box is None:
             continue
-        instances[mask] = lab.object_id + 1
+        bx, by, bw, bh = box
+        box = (bx + x0, by + y0, bw, bh)
+        if bw < min_side * labels_buffer.shape[1] or bh < min_side * labels_buffer.shape[0] or \
+                sub.sum() < min_fill * bw * bh:  # keep_mask's rule, on the crop
+            continue
+        instances[y0:y1, x0:x1][sub] = lab.object_id + 1
         objects.append({"object_id": int(lab.object_id), "category_id": cat, "thing": lab.object_name,
                         "bbox": list(box)})
     return instances, objects
