@@ -4,7 +4,7 @@ base: _env
 seed: 0
 num_envs: 20            # parallel envs per rank (paper: 20 threads)
 total_frames: 8000000   # agent steps over all ranks (paper: 8M)
-torch_threads: 2
+torch_threads: 1         # more threads thrash when the cores are shared
 device: auto            # auto | cpu | cuda
 model:
   backbone: {arch: resnet50, width: 1.0, norm: bn, input_pool: true}
@@ -67,7 +67,6 @@ scales:
   smoke:
     num_envs: 2
     total_frames: 512
-    torch_threads: 2
     model: {backbone: {arch: resnet18, width: 0.125}, hidden_size: 64, action_embed_dim: 8}
     ppo: {num_steps: 32, num_minibatches: 2}
     idm: {proj_hidden: 64, proj_dim: 64, pred_hidden: 64}

@@ -242,8 +242,7 @@ class Pretrainer:
 
         self.env_seed = seed + 100003 * self.rank
         self.envs = make_envs(cfg["env"], self.num_envs, self.env_seed)
-        h, w = (int(v) for v in str(cfg["env"]["resolution"]).lower().split("x"))
-        self.obs_shape = (h, w, 3)
+        self.obs_shape = tuple(self.envs.single_observation_space["rgb"].shape)  # (H, W, 3)
         fdim = None if self.random_policy else self.nets.actor_critic.backbone.features_dim
         self.storage = RolloutStorage(self.T, self.num_envs, self.obs_shape, cfg["model"]["hidden_size"], fdim,
                                       self.device)

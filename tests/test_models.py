@@ -1,0 +1,145 @@
+"""Heads, policy and the gradient routing of each method (no simulator)."""
+import pytest
+import torch
+
+from alp.config import load_config
+from alp.models.backbone import build_backbone
+from alp.models.heads import CRLHead, IDMHead, augment
+from alp.rl.intrinsic import RNDReward, RewardTrainer
+from alp.rl.trainer import build_networks
+
+
+def test_idm_head_shapes_and_loss():
+    head = IDMHead(features_dim=16, k=4, proj_hidden=8, proj_dim=8, pred_hidden=8)
+    feats = torch.randn(5, 5, 16)                 # [B, k+1, D]
+    logits = head(feats)
+    assert logits.shape == (5, 4, 3)
+    actions = torch.randint(0, 3, (5, 4))
+    out = head.loss(feats, actions)
+    ce = torch.nn.functional.cross_entropy(logits.reshape(-1, 3), actions.reshape(-1))
+    assert torch.allclose(out["loss"], ce) and 0 <= out["accuracy"] <= 1
+
+
+def test_rnd_reward_falls_on_a_repeated_observation():
+    torch.manual_seed(0)
+    model = RNDReward(features_dim=32, hidden=64, out_dim=16)
+    trainer = RewardTrainer(model, lr=1e-3, epochs=1, num_minibatches=1)
+    seen, novel = torch.randn(1, 32), torch.randn(1, 32)
+    first = model.error(None, seen).item()
+    for _ in range(100):
+        trainer.update(torch.zeros(1, 1, 1, 3, dtype=torch.uint8), seen, {})
+    assert model.error(None, seen).item() < 0.1 * first
+    assert model.error(None, novel).item() > 5 * model.error(None, seen).item()
+
+
+def test_augment_keeps_shape_and_range_and_differs():
+    torch.manual_seed(0)
+    x = torch.rand(4, 3, 24, 32)
+    a, b = augment(x), augment(x)
+    assert a.shape == x.shape and a.min() >= 0 and a.max() <= 1
+    assert not torch.allclose(a, b)
+
+
+def test_crl_infonce_prefers_matching_views():
+    torch.manual_seed(0)
+    head = CRLHead(8, 16, 16, temperature=0.07)
+    f = torch.randn(6, 8)
+    matched = head.loss(f, f + 0.01 * torch.randn(6, 8))["loss"]
+    shuffled = head.loss(f, f[torch.randperm(6)])["loss"]
+    assert matched < shuffled
+    assert torch.allclose(head.similarity(f, f), torch.ones(6), atol=1e-5)
+
+
+def test_backbone_export_loads_into_torchvision_resnet():
+    import torchvision
+    bb = build_backbone("resnet18", 1.0)
+    net = torchvision.models.resnet18()
+    missing, unexpected = net.load_state_dict(bb.export_state_dict(), strict=False)
+    assert set(missing) == {"fc.weight", "fc.bias"} and not unexpected
+
+
+# ---- gradient routing: which losses reach which backbone ------------------------------
+
+def _batch(cfg, T=10, n=2):
+    torch.manual_seed(1)
+    return {
+        "obs": torch.randint(0, 255, (T + 1, n, 32, 40, 3), dtype=torch.uint8),
+        "masks": torch.ones(T + 1, n), "prev_actions": torch.randint(0, 4, (T + 1, n)),
+        "actions": torch.randint(0, 3, (T, n)), "log_probs": torch.full((T, n), -1.1),
+        "values": torch.zeros(T, n), "dones": torch.zeros(T, n), "advantages": torch.randn(T, n),
+        "returns": torch.randn(T, n), "state": torch.zeros(n, 2, cfg["model"]["hidden_size"]),
+    }
+
+
+def _grad_norm(module):
+    gs = [p.grad.abs().sum() for p in module.parameters() if p.grad is not None]
+    return float(sum(gs)) if gs else 0.0
+
+
+def _ppo_and_idm_grads(name):
+    from alp.rl.ppo import PPO
+    cfg = load_config(name, "smoke")
+    nets = build_networks(cfg)
+    batch = _batch(cfg)
+    out = {}
+    for part in ("ppo", "idm"):
+        ppo = PPO(nets.actor_critic, nets.aux_losses if part == "idm" else {})
+        ppo.optimizer.zero_grad(set_to_none=True)
+        for m in nets.modules().values():
+            m.zero_grad(set_to_none=True)
+        if part == "ppo":
+            loss, _ = ppo.minibatch_loss(batch, clip=0.1)
+        else:
+            ac = nets.actor_critic
+            feats = ac.encode(batch["obs"].flatten(0, 1)).view(11, 2, -1)
+            loss = nets.aux_losses["idm"](batch, feats)["loss"] if "idm" in nets.aux_losses else None
+        if loss is not None:
+            loss.backward()
+        out[part] = (_grad_norm(nets.representation), _grad_norm(nets.actor_critic.backbone))
+    return out
+
+
+def test_rnd_alp_backbone_gets_gradient_from_ppo_and_from_idm():
+    g = _ppo_and_idm_grads("rnd_alp")
+    assert g["ppo"][0] > 0, "PPO loss must reach the shared backbone"
+    assert g["idm"][0] > 0, "IDM loss must reach the shared backbone"
+
+
+def test_rnd_representation_gets_no_gradient_from_ppo():
+    g = _ppo_and_idm_grads("rnd")
+    rep_grad, policy_backbone_grad = g["ppo"]
+    assert rep_grad == 0.0 and policy_backbone_grad > 0
+
+
+def test_rnd_alp_idm_representation_trained_only_by_idm():
+    g = _ppo_and_idm_grads("rnd_alp_idm")
+    assert g["ppo"][0] == 0.0 and g["idm"][0] > 0 and g["idm"][1] == 0.0
+
+
+def test_rnd_alp_pg_has_no_idm_and_pg_reaches_backbone():
+    cfg = load_config("rnd_alp_pg", "smoke")
+    assert not build_networks(cfg).aux_losses
+    assert _ppo_and_idm_grads("rnd_alp_pg")["ppo"][0] > 0
+
+
+@pytest.mark.parametrize("name", ["rnd", "crl"])
+def test_reward_loss_trains_own_representation(name):
+    cfg = load_config(name, "smoke")
+    nets = build_networks(cfg)
+    obs = torch.randint(0, 255, (6, 32, 40, 3), dtype=torch.uint8)
+    out = nets.reward_model.loss(obs, None, {})
+    out["loss"].backward()
+    assert _grad_norm(nets.representation) > 0
+    assert _grad_norm(nets.actor_critic.backbone) == 0.0
+
+
+def test_alp_reward_loss_does_not_reach_shared_backbone():
+    cfg = load_config("crl_alp", "smoke")
+    nets = build_networks(cfg)
+    obs = torch.randint(0, 255, (6, 32, 40, 3), dtype=torch.uint8)
+    feats = nets.actor_critic.encode(obs)
+    r, cache = nets.reward_model.rewards(obs, feats)
+    assert r.shape == (6,)
+    nets.reward_model.loss(obs, feats, {})["loss"].backward()
+    assert _grad_norm(nets.actor_critic.backbone) == 0.0
+    assert _grad_norm(nets.reward_model.head) > 0
