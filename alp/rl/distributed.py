@@ -59,6 +59,17 @@ def all_reduce_grads(params: list[nn.Parameter]) -> None:
         off += n
 
 
+def all_reduce_buffers(module: nn.Module) -> None:
+    """Average floating-point buffers (BatchNorm running stats), which each rank updates
+    from its own frames, so that the whole state, not only the weights, stays identical."""
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+        return
+    for b in module.buffers():
+        if b.is_floating_point():
+            dist.all_reduce(b.data)
+            b.data /= dist.get_world_size()
+
+
 def broadcast_module(module: nn.Module, src: int = 0) -> None:
     """Copy rank ``src``'s parameters and buffers to every rank (same start everywhere)."""
     if not (dist.is_available() and dist.is_initialized()):

@@ -187,7 +187,7 @@ class RewardTrainer:
                     nn.utils.clip_grad_norm_(self.params, self.max_grad_norm)
                 self.optimizer.step()
                 for k, v in out.items():
-                    sums[k] = sums.get(k, 0.0) + float(v)
+                    sums[k] = sums.get(k, 0.0) + float(v.detach() if torch.is_tensor(v) else v)
                 count += 1
         return {k: v / max(count, 1) for k, v in sums.items()}
 

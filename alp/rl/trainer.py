@@ -440,6 +440,9 @@ class Pretrainer:
             if self.reward_trainer is not None:
                 rm = self.reward_trainer.update(frames, feats, cache)
                 metrics.update({f"reward/{k}": v for k, v in rm.items()})
+            if self.dist.enabled:
+                for m in self.nets.modules().values():
+                    ddp.all_reduce_buffers(m)
             t2 = time.perf_counter()
             timing["reward"] += t1 - t0
             timing["update"] += t2 - t1

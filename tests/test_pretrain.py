@@ -1,0 +1,105 @@
+"""Stage 1 on the real simulator: resume exactness, learning, random, collection, DD-PPO."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from alp.config import load_config
+from alp.rl.trainer import pretrain
+
+LOSS_KEYS = ("ppo/total_loss", "ppo/value_loss", "idm/loss", "reward/loss", "reward/intrinsic_raw")
+
+
+def _cfg(name, *over):
+    return load_config(name, "smoke", ["log.progress=false", *over])
+
+
+def test_resume_reproduces_the_losses_of_an_uninterrupted_run(tmp_path):
+    over = ("total_frames=512", "log.checkpoint_every=100")
+    _, full = pretrain(_cfg("rnd_alp", *over), tmp_path / "full", max_updates=4, log=False)
+    code, first = pretrain(_cfg("rnd_alp", *over), tmp_path / "split", max_updates=2, log=False)
+    assert code == 0 and (tmp_path / "split" / "checkpoint.pt").exists()
+    _, second = pretrain(_cfg("rnd_alp", *over), tmp_path / "split", resume=True, max_updates=2, log=False)
+    assert second.update == 4
+    for a, b in zip(full.history[2:], second.history):
+        for k in LOSS_KEYS:
+            assert a[k] == pytest.approx(b[k], rel=1e-5, abs=1e-7), (k, a["update"])
+    # the weights end the same too
+    sa = full.nets.actor_critic.state_dict()
+    sb = second.nets.actor_critic.state_dict()
+    assert all(torch.allclose(sa[k].float(), sb[k].float(), atol=1e-6) for k in sa)
+
+
+@pytest.mark.slow
+def test_smoke_learning_idm_accuracy_rises_above_chance(tmp_path):
+    cfg = _cfg("rnd_alp", "total_frames=3072", "collect.enabled=false", "ppo.lr=0.001", "ppo.lr_anneal=false")
+    code, tr = pretrain(cfg, tmp_path / "run", log=False)
+    assert code == 0
+    acc = [m["idm/accuracy"] for m in tr.history]
+    assert np.mean(acc[:3]) < 0.45
+    assert np.mean(acc[-4:]) > 0.5, acc
+
+
+def test_random_collects_labelled_frames_and_exports_repr(tmp_path):
+    cfg = _cfg("random", "total_frames=256", "collect.images_per_scene=1", "collect.events=2",
+               "env.scenes=[MAP01,MAP02]", "record_frames.enabled=true", "record_frames.chunk_size=64")
+    code, tr = pretrain(cfg, tmp_path / "run")
+    assert code == 0
+    out = tmp_path / "run"
+    blob = torch.load(out / "repr.pt", weights_only=False)
+    assert blob["arch"] == "resnet18" and "conv1.weight" in blob["state_dict"]
+    ann = json.loads((out / "dataset" / "annotations.json").read_text())
+    assert 1 <= len(ann["images"]) <= 2
+    frames = sorted((out / "frames").glob("chunk_*.npz"))
+    total = sum(len(np.load(p)["action"]) for p in frames)
+    assert total == 256
+    assert (out / "config.yaml").exists() and any((out / "tb").iterdir())
+
+
+def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+    from alp.rl import ppo as ppo_mod
+    cfg = _cfg("rnd_alp", "total_frames=512", "log.checkpoint_every=1", "collect.enabled=false")
+    orig = ppo_mod.PPO.minibatch_loss
+    calls = {"n": 0}
+
+    def bad(self, batch, clip):
+        loss, m = orig(self, batch, clip)
+        calls["n"] += 1
+        return (loss * float("nan") if calls["n"] > 8 else loss), m  # update 2 diverges
+
+    monkeypatch.setattr(ppo_mod.PPO, "minibatch_loss", bad)
+    code, tr = pretrain(cfg, tmp_path / "run", log=False)
+    assert code == 3
+    ckpt = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    assert ckpt["update"] == 1
+    assert all(torch.isfinite(v).all() for v in ckpt["models"]["actor_critic"].values() if v.is_floating_point())
+
+
+@pytest.mark.slow
+def test_ddppo_two_ranks_keep_identical_weights(tmp_path):
+    script = tmp_path / "rank.py"
+    script.write_text(
+        "import sys, torch\n"
+        "from alp.config import load_config\n"
+        "from alp.rl.trainer import pretrain\n"
+        "if __name__ == '__main__':\n"
+        "    cfg = load_config('rnd_alp', 'smoke', ['log.progress=false', 'collect.enabled=false',\n"
+        "                      'num_envs=2', 'total_frames=256', 'device=cpu'])\n"
+        "    code, tr = pretrain(cfg, sys.argv[1], log=False)\n"
+        "    import torch.distributed as dist\n"
+        "    sd = tr.nets.actor_critic.state_dict()\n"
+        "    flat = torch.cat([v.float().flatten() for v in sd.values()])\n"
+        "    torch.save(flat, f'{sys.argv[1]}/weights_rank{tr.rank}.pt')\n")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517",
+                    str(script), str(tmp_path / "run")], check=True, env=env, timeout=600)
+    w0 = torch.load(tmp_path / "run" / "weights_rank0.pt")
+    w1 = torch.load(tmp_path / "run" / "weights_rank1.pt")
+    init = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
+    assert torch.equal(w0, w1)
+    assert init["update"] == 2
