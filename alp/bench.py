@@ -13,47 +13,110 @@ import time
 import numpy as np
 
 
-def _raw_vizdoom_steps(seconds: float, resolution: str, seed: int) -> float:
-    """A bare ViZDoom loop: same map set, resolution and buffers (RGB, depth, labels),
-    one tic per action, random turn/no-op actions, reading every buffer."""
+def _trajectory(steps: int, resolution: str, seed: int) -> tuple[tuple, list[int], list[tuple[int, int]]]:
+    """A random-action path of our env from a random start: (start pose, actions, warp targets)."""
+    from alp.envs.doom_env import DoomEnv
+
+    env = DoomEnv(scenes="freedoom2:MAP01", resolution=resolution, max_steps=10**9, seed=seed)
+    start = tuple(env._pose)
+    rng = np.random.default_rng(seed)
+    actions = [int(a) for a in rng.integers(0, 3, steps)]
+    targets = []
+    for a in actions:
+        _, _, _, _, info = env.step(a)
+        targets.append((int(round(info["pose"][0])), int(round(info["pose"][1]))))
+    env.close()
+    return start, actions, targets
+
+
+def _raw_vizdoom_steps(path, resolution: str) -> float:
+    """A bare ViZDoom loop over the same path: same map, resolution and buffers (RGB,
+    depth, labels), one tic per action, every buffer read. Turns are the same delta
+    button; forward is a warp to where our env went. So it renders exactly our frames,
+    and the gap to our env is our overhead (collision test, labels, depth, API)."""
     from alp.envs.scenes import resolve_scene
     from alp.envs.vizdoom_game import make_game
 
-    g = make_game(resolve_scene("freedoom2:MAP01"), resolution, depth=True, labels=True, info=False, seed=seed)
+    (x, y, h), actions, targets = path
+    g = make_game(resolve_scene("freedoom2:MAP01"), resolution, depth=True, labels=True, info=False, seed=0)
     g.new_episode()
-    rng = np.random.default_rng(seed)
-    acts = [[0, 0], [0, 30.0], [0, -30.0]]
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        g.make_action(acts[int(rng.integers(3))], 1)
+    g.make_action([0, 0], 8)
+    g.send_game_command(f"warp {int(round(x))} {int(round(y))}")
+    g.make_action([0, (g.get_game_variable(__import__("vizdoom").GameVariable.ANGLE) - h + 180) % 360 - 180], 1)
+    t0 = time.perf_counter()
+    for a, (tx, ty) in zip(actions, targets):
+        if a == 0:
+            g.send_game_command(f"warp {tx} {ty}")
+            g.make_action([0, 0], 1)
+        else:
+            g.make_action([0, -30.0 if a == 1 else 30.0], 1)
         st = g.get_state()
         _ = (st.screen_buffer, st.depth_buffer, st.labels_buffer, st.labels)
-        n += 1
     dt = time.perf_counter() - t0
     g.close()
-    return n / dt
+    return len(actions) / dt
 
 
-def _env_steps(seconds: float, resolution: str, seed: int) -> float:
+def _env_steps(path, resolution: str) -> float:
     from alp.envs.doom_env import DoomEnv
 
-    env = DoomEnv(scenes="freedoom2:MAP01", resolution=resolution, seed=seed)
-    rng = np.random.default_rng(seed)
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        _, _, _, trunc, _ = env.step(int(rng.integers(3)))
-        if trunc:
-            env.reset()
-        n += 1
+    (x, y, h), actions, _ = path
+    env = DoomEnv(scenes="freedoom2:MAP01", resolution=resolution, max_steps=10**9)
+    env.reset(options={"pose": (x, y, h)})
+    t0 = time.perf_counter()
+    for a in actions:
+        env.step(a)
     dt = time.perf_counter() - t0
     env.close()
-    return n / dt
+    return len(actions) / dt
+
+
+def _interleaved(path, resolution: str) -> tuple[float, float]:
+    """Raw loop and DoomEnv stepped alternately, one step each, on the same path: both
+    see the same machine load at every instant (this machine is shared and noisy).
+    Returns (raw steps/s, env steps/s)."""
+    import vizdoom
+
+    from alp.envs.doom_env import DoomEnv
+    from alp.envs.scenes import resolve_scene
+    from alp.envs.vizdoom_game import make_game
+
+    (x, y, h), actions, targets = path
+    env = DoomEnv(scenes="freedoom2:MAP01", resolution=resolution, max_steps=10**9)
+    env.reset(options={"pose": (x, y, h)})
+    g = make_game(resolve_scene("freedoom2:MAP01"), resolution, depth=True, labels=True, info=False, seed=0)
+    g.new_episode()
+    g.make_action([0, 0], 8)
+    g.send_game_command(f"warp {int(round(x))} {int(round(y))}")
+    g.make_action([0, (g.get_game_variable(vizdoom.GameVariable.ANGLE) - h + 180) % 360 - 180], 1)
+    t_env = t_raw = 0.0
+    clock = time.perf_counter
+    for a, (tx, ty) in zip(actions, targets):
+        t0 = clock()
+        env.step(a)
+        t1 = clock()
+        if a == 0:
+            g.send_game_command(f"warp {tx} {ty}")
+            g.make_action([0, 0], 1)
+        else:
+            g.make_action([0, -30.0 if a == 1 else 30.0], 1)
+        st = g.get_state()
+        _ = (st.screen_buffer, st.depth_buffer, st.labels_buffer, st.labels)
+        t2 = clock()
+        t_env += t1 - t0
+        t_raw += t2 - t1
+    env.close()
+    g.close()
+    return len(actions) / t_raw, len(actions) / t_env
 
 
 def _vec_steps(seconds: float, resolution: str, seed: int, workers: int) -> float:
     from alp.envs import make_vector_env
 
-    venv = make_vector_env({"scenes": "freedoom2:MAP01", "resolution": resolution}, workers, seed=seed)
+    # Episodes are long so that resets (a level reload) weigh as little as in the
+    # single-env path above.
+    venv = make_vector_env({"scenes": "freedoom2:MAP01", "resolution": resolution, "max_steps": 10**9}, workers,
+                           seed=seed)
     venv.reset()
     rng = np.random.default_rng(seed)
     for _ in range(20):  # warm-up
@@ -68,21 +131,33 @@ def _vec_steps(seconds: float, resolution: str, seed: int, workers: int) -> floa
 
 
 def bench_env(args) -> int:
-    cases = {"raw vizdoom loop": lambda s: _raw_vizdoom_steps(args.seconds, args.resolution, s),
-             "DoomEnv (1 process)": lambda s: _env_steps(args.seconds, args.resolution, s)}
+    paths = [_trajectory(args.steps, args.resolution, r) for r in range(args.repeats)]
+    cases = {"raw vizdoom loop": lambda r: _raw_vizdoom_steps(paths[r], args.resolution),
+             "DoomEnv (1 process)": lambda r: _env_steps(paths[r], args.resolution)}
     for w in args.workers:
-        cases[f"DoomVectorEnv x{w}"] = (lambda w: lambda s: _vec_steps(args.seconds, args.resolution, s, w))(w)
+        cases[f"DoomVectorEnv x{w}"] = (lambda w: lambda r: _vec_steps(args.seconds, args.resolution, r, w))(w)
     results: dict[str, list[float]] = {k: [] for k in cases}
+    inter: dict[str, list[float]] = {"raw": [], "env": []}
     for r in range(args.repeats):
         for name, fn in cases.items():
             results[name].append(fn(r))
+        raw_i, env_i = _interleaved(paths[r], args.resolution)
+        inter["raw"].append(raw_i)
+        inter["env"].append(env_i)
     med = {k: statistics.median(v) for k, v in results.items()}
     raw, single = med["raw vizdoom loop"], med["DoomEnv (1 process)"]
-    print(f"alp bench env: {args.resolution}, RGB+depth+labels, random actions, {args.repeats} rounds of "
-          f"{args.seconds:.0f} s, median; {platform.node()} {platform.processor() or platform.machine()}")
+    print(f"alp bench env: {args.resolution}, RGB+depth+labels, random actions, median of {args.repeats} "
+          f"interleaved rounds ({args.steps} steps on one path per round for raw/single; {args.seconds:.0f} s "
+          f"for vector envs); {platform.machine()}, {__import__('os').cpu_count()} cores")
     print(f"{'case':<24}{'steps/s':>10}{'vs raw':>9}{'vs 1 env':>10}   rounds")
     for k, v in med.items():
         print(f"{k:<24}{v:>10.0f}{v / raw:>9.2f}{v / single:>10.2f}   {', '.join(f'{x:.0f}' for x in results[k])}")
+    ratios = [e / r for e, r in zip(inter["env"], inter["raw"])]
+    print(f"interleaved step by step on the same path: raw {statistics.median(inter['raw']):.0f}, DoomEnv "
+          f"{statistics.median(inter['env']):.0f} steps/s; DoomEnv/raw median {statistics.median(ratios):.2f} "
+          f"(rounds {', '.join(f'{x:.2f}' for x in ratios)})")
+    print(f"targets: DoomEnv >= 0.90 x raw: separate loops {single / raw:.2f}, interleaved {statistics.median(ratios):.2f}; "
+          + (f"2 workers >= 1.6 x DoomEnv: {med['DoomVectorEnv x2'] / single:.2f}" if "DoomVectorEnv x2" in med else ""))
     return 0
 
 
@@ -90,7 +165,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="throughput benchmarks (env, pretrain)")
     bsub = p.add_subparsers(dest="what", metavar="WHAT")
     e = bsub.add_parser("env", help="raw ViZDoom loop vs DoomEnv vs DoomVectorEnv (1, 2, 4 workers)")
-    e.add_argument("--seconds", type=float, default=4.0)
+    e.add_argument("--seconds", type=float, default=4.0, help="seconds per vector-env measurement")
+    e.add_argument("--steps", type=int, default=2000, help="steps of the shared path for raw loop vs DoomEnv")
     e.add_argument("--repeats", type=int, default=3)
     e.add_argument("--resolution", default="160x120")
     e.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])

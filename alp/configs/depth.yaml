@@ -6,6 +6,8 @@ init: scratch          # scratch | imagenet | PATH to an `alp pretrain` repr.pt 
 init_file: null        # local ImageNet weights for init=imagenet when they cannot be downloaded
 data: null             # training dataset dir (set by --data)
 device: auto           # auto | cpu | cuda | cuda:N
+torch_threads: 0       # torch CPU threads (0 = torch's default); 1 on a busy shared machine, where
+                       # threads spin-waiting for a core make each step up to 10x slower
 image_size: [192, 256] # [H, W] the network sees; predictions are resized back to each image's size
 model:
   arch: vit_b_16       # vit_b_16 | resnet18 | resnet34 | resnet50
@@ -45,12 +47,14 @@ eval:
   workers: 2
 scales:
   smoke:
+    torch_threads: 1
     image_size: [120, 160]
     model: {arch: resnet18, width: 0.25, decoder_channels: 32}
     train: {batch_size: 4, lr: 2.0e-3, max_steps: 30, warmup_steps: 5, val_max_images: 8, val_every: 0,
             ckpt_every: 0, log_every: 5, workers: 0}
     eval: {batch_size: 8, workers: 0}
   cpu:
+    torch_threads: 1
     image_size: [120, 160]
     model: {arch: resnet18, width: 0.5, decoder_channels: 64}
     train: {batch_size: 8, lr: 1.0e-3, max_steps: 1500, warmup_steps: 50, val_max_images: 100, val_every: 500,

@@ -6,6 +6,8 @@ init: scratch          # scratch | imagenet | PATH to an `alp pretrain` repr.pt 
 init_file: null        # local ImageNet weights for init=imagenet when they cannot be downloaded
 data: null             # training dataset dir (set by --data)
 device: auto           # auto | cpu | cuda | cuda:N
+torch_threads: 0       # torch CPU threads (0 = torch's default); 1 on a busy shared machine, where
+                       # threads spin-waiting for a core make each step up to 10x slower
 model:
   arch: resnet50       # resnet18 | resnet34 | resnet50
   width: 1.0           # channel multiplier of the ResNet stages (1.0 = torchvision's)
@@ -15,7 +17,7 @@ model:
   box_head_dim: 1024   # width of the two-layer box head
   mask_head_channels: 256
   anchor_sizes: [16, 32, 64, 128, 256]   # one per FPN level P2..P6, in pixels after resizing
-  aspect_ratios: [0.5, 1.0, 2.0]          # height / width
+  aspect_ratios: [0.5, 1.0, 2.0, 4.0]     # height / width; 4: Doom columns, lamps and trees are tall
   min_size: 256        # shorter image side the model resizes to (paper: resolution 256)
   max_size: 341        # longer side cap (4:3 frames)
   rpn_batch_size_per_image: 256
@@ -49,17 +51,19 @@ eval:
   backend: pycocotools   # pycocotools | faster_coco_eval
 scales:
   smoke:
+    torch_threads: 1
     model: {arch: resnet18, width: 0.25, fpn_channels: 32, box_head_dim: 128, mask_head_channels: 32,
             min_size: 120, max_size: 160, anchor_sizes: [8, 16, 32, 64, 128],
             rpn_batch_size_per_image: 128, box_batch_size_per_image: 128}
-    train: {batch_size: 2, lr: 0.01, max_steps: 30, warmup_steps: 5, schedule: cosine, val_max_images: 8,
+    train: {batch_size: 2, lr: 0.01, max_steps: 30, warmup_steps: 5, schedule: cosine, clip_grad: 5.0, val_max_images: 8,
             val_every: 0, ckpt_every: 0, log_every: 5, workers: 0}
     eval: {batch_size: 4, workers: 0}
   cpu:
+    torch_threads: 1
     model: {arch: resnet18, width: 0.5, fpn_channels: 64, box_head_dim: 256, mask_head_channels: 64,
             min_size: 120, max_size: 160, anchor_sizes: [8, 16, 32, 64, 128],
             rpn_batch_size_per_image: 128, box_batch_size_per_image: 256}
-    train: {batch_size: 4, lr: 0.02, max_steps: 1500, warmup_steps: 100, schedule: cosine, val_max_images: 100,
+    train: {batch_size: 4, lr: 0.02, max_steps: 1500, warmup_steps: 100, schedule: cosine, clip_grad: 5.0, val_max_images: 100,
             val_every: 500, ckpt_every: 250, log_every: 10, workers: 1}
     eval: {batch_size: 8, workers: 1}
   paper: {}

@@ -51,6 +51,9 @@ def finetune(task: str, cfg: dict, run_dir, *, resume: bool = False, progress: b
     from alp.downstream.depth import finetune_depth
     from alp.downstream.detection import finetune_detection
 
+    from alp.downstream.engine import set_threads
+
+    set_threads(cfg.get("torch_threads", 0))
     run_dir = Path(run_dir)
     dataset = dataset if dataset is not None else open_dataset(cfg["data"], task)
     save_config(cfg, run_dir / "config.yaml")
@@ -122,12 +125,13 @@ def write_json_atomic(obj, path) -> Path:
 
 
 def evaluate_model(model, data, *, split: str | None = None, device: str = "auto", batch_size: int | None = None,
-                   backend: str | None = None, progress: bool = False) -> dict:
+                   backend: str | None = None, threads: int = 0, progress: bool = False) -> dict:
     """Evaluate a fine-tuned model on a dataset dir; returns the result record written by ``alp evaluate``."""
     from alp.downstream.depth import evaluate_depth
     from alp.downstream.detection import evaluate_detection
-    from alp.downstream.engine import code_version, resolve_device
+    from alp.downstream.engine import code_version, resolve_device, set_threads
 
+    set_threads(threads)
     dev = resolve_device(device)
     task, net, cfg, path = load_trained(model, dev)
     ds = open_dataset(data, task)
@@ -268,7 +272,7 @@ def _cmd_evaluate(args) -> int:
         raise UserError(f"evaluation data {data} does not exist; write it with "
                         f"`alp collect-eval --split {args.split} --out {data}` or pass --data DIR")
     rec = evaluate_model(args.model, data, split=args.split, device=args.device, batch_size=args.batch_size,
-                         backend=args.backend, progress=not args.no_progress)
+                         backend=args.backend, threads=args.threads, progress=not args.no_progress)
     out = Path(args.out) if args.out else resolve_model_path(args.model).parent / f"eval_{args.split}.json"
     write_json_atomic(rec, out)
     print(f"{args.split} split: {summary_line(rec)}; written {out}")
@@ -309,6 +313,7 @@ def add_commands(sub) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--batch-size", type=int)
     p.add_argument("--backend", choices=["pycocotools", "faster_coco_eval"])
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
 

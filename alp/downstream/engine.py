@@ -192,6 +192,12 @@ def build_scheduler(optimizer: torch.optim.Optimizer, tcfg: dict) -> torch.optim
     return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_lambda(s, **kw))
 
 
+def set_threads(n: int) -> None:
+    """Use ``n`` torch CPU threads (0 = leave torch's default)."""
+    if int(n) > 0:
+        torch.set_num_threads(int(n))
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -302,7 +308,7 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
                 out = loss_fn(model, batch)
             loss = out["loss"]
             if not torch.isfinite(loss):
-                parts = ", ".join(f"{k}={float(v):.4g}" for k, v in out.items() if isinstance(v, torch.Tensor))
+                parts = ", ".join(f"{k}={float(v.detach()):.4g}" for k, v in out.items() if isinstance(v, torch.Tensor))
                 where = f"{ckpt_path} (step {last_good})" if last_good is not None else "none written yet"
                 raise TrainingDiverged(f"non-finite loss at step {step + 1} ({parts}); training stopped; "
                                        f"last good checkpoint: {where}; try a lower lr or a longer warm-up")

@@ -33,11 +33,14 @@ MIN_FILL = 0.30      # mask pixels over box pixels
 
 def depth_metres(depth_buffer: np.ndarray, labels_buffer: np.ndarray | None = None) -> np.ndarray:
     """uint8 [H, W] -> float32 [H, W] metres, 0 where invalid (out of range, or a flat)."""
-    d = depth_buffer.astype(np.float32) * np.float32(DEPTH_TO_METRES)
-    invalid = depth_buffer >= DEPTH_INVALID
+    # Multiplying by the validity mask is several times faster than a boolean-mask
+    # assignment or a lookup table, and this runs every step.
+    d = depth_buffer.astype(np.float32)
+    d *= np.float32(DEPTH_TO_METRES)
+    valid = depth_buffer != DEPTH_INVALID
     if labels_buffer is not None:
-        invalid |= labels_buffer == FLAT_LABEL
-    d[invalid] = 0.0
+        valid &= labels_buffer != FLAT_LABEL
+    d *= valid
     return d
 
 

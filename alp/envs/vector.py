@@ -40,13 +40,19 @@ def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: di
     try:
         env = make_env(env_cfg)
 
-        def publish(obs, info, extra):
+        def publish(obs, info, end=False, term=False, trunc=False, final_pose=None):
+            """Write arrays to shared memory; return a compact tuple for the pipe (plain
+            Python scalars pickle several times faster than a dict holding arrays)."""
             buf["rgb"][...] = obs["rgb"]
+            objects = ()
             if "depth" in buf:
-                buf["depth"][...] = info.pop("depth")
-                buf["instances"][...] = info.pop("instances")
-            info.update(extra)
-            return info
+                buf["depth"][...] = info["depth"]
+                buf["instances"][...] = info["instances"]
+                objects = tuple((o["object_id"], o["category_id"], o["thing"], tuple(o["bbox"])) for o in info["objects"])
+            pose = tuple(float(v) for v in info["pose"])
+            fp = None if final_pose is None else tuple(float(v) for v in final_pose)
+            return (pose, info["scene"], info["episode_id"], info["step"], bool(info["blocked"]), end, term, trunc,
+                    fp, objects)
 
         first = True
         while True:
@@ -54,14 +60,14 @@ def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: di
             if cmd == "reset":
                 obs, info = env.reset(seed=seed if first else None, options=arg)
                 first = False
-                pipe.send(("ok", publish(obs, info, {"episode_end": False})))
+                pipe.send(("ok", publish(obs, info)))
             elif cmd == "step":
                 obs, rew, term, trunc, info = env.step(arg)
-                extra = {"episode_end": bool(term or trunc), "reward": rew, "terminated": term, "truncated": trunc}
+                final_pose = None
                 if term or trunc:
-                    extra["final_pose"] = info["pose"]
+                    final_pose = info["pose"]
                     obs, info = env.reset()
-                pipe.send(("ok", publish(obs, info, extra)))
+                pipe.send(("ok", publish(obs, info, bool(term or trunc), bool(term), bool(trunc), final_pose)))
             elif cmd == "crash":  # for tests: die the way a segfaulting ViZDoom does
                 import os
 
@@ -126,9 +132,17 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         try:
             if not pipe.poll(self.timeout):
                 return "dead", None
-            return pipe.recv()
+            status, msg = pipe.recv()
         except (EOFError, ConnectionResetError, BrokenPipeError, OSError):
             return "dead", None
+        if status != "ok":
+            return status, msg
+        pose, scene, ep, step, blocked, end, term, trunc, fp, objects = msg
+        return "ok", {"pose": pose, "scene": scene, "episode_id": ep, "step": step, "blocked": blocked,
+                      "episode_end": end, "terminated": term, "truncated": trunc,
+                      "final_pose": fp if fp is not None else (np.nan, np.nan, np.nan),
+                      "objects": [{"object_id": o[0], "category_id": o[1], "thing": o[2], "bbox": list(o[3])}
+                                  for o in objects]}
 
     def _send(self, i: int, msg) -> bool:
         try:
@@ -155,14 +169,14 @@ class DoomVectorEnv(gym.vector.VectorEnv):
     def _gather(self, results: list[dict]) -> dict[str, Any]:
         n = self.num_envs
         infos: dict[str, Any] = {
-            "pose": np.stack([r["pose"] for r in results]),
+            "pose": np.array([r["pose"] for r in results], dtype=np.float64),
             "scene": np.array([r["scene"] for r in results], dtype=object),
             "episode_id": np.array([r["episode_id"] for r in results]),
             "step": np.array([r["step"] for r in results]),
             "blocked": np.array([r.get("blocked", False) for r in results]),
             "episode_end": np.array([r.get("episode_end", False) for r in results]),
             "worker_restarted": np.array([r.get("worker_restarted", False) for r in results]),
-            "final_pose": np.stack([np.asarray(r.get("final_pose", np.full(3, np.nan))) for r in results]),
+            "final_pose": np.array([r["final_pose"] for r in results], dtype=np.float64),
         }
         objects = np.empty(n, dtype=object)
         for i, r in enumerate(results):
@@ -202,7 +216,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
                 raise RuntimeError(f"worker {i} failed:\n{info}")
             results.append(info if status == "ok" else self._restart(i))
         infos = self._gather(results)
-        rewards = np.array([r.get("reward", 0.0) for r in results], dtype=np.float32)
+        rewards = np.zeros(self.num_envs, dtype=np.float32)  # the simulator gives none; rewards are intrinsic
         terminated = np.array([r.get("terminated", False) for r in results])
         truncated = np.array([r.get("truncated", False) for r in results])
         return {"rgb": self._bufs["rgb"].copy()}, rewards, terminated, truncated, infos

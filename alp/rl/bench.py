@@ -1,0 +1,99 @@
+"""``alp bench pretrain``: agent steps per second of Stage 1 and where the time goes.
+
+Runs each method config for a few updates at a scale (default cpu) with collection and
+logging off, drops the first (warm-up) update, and reports steps/s with the time shares
+of env stepping, acting (policy forward), reward computation, the update (PPO + IDM +
+reward model) and collection. Writes ``bench_pretrain.json``, ``.md`` and a bar chart.
+"""
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+
+DEFAULT_CONFIGS = ("random", "rnd", "rnd_alp", "ppo_sf")
+PARTS = ("env", "act", "reward", "update", "collect")
+
+
+def add_bench_args(p) -> None:
+    p.add_argument("--configs", nargs="+", default=list(DEFAULT_CONFIGS), help="method configs to time")
+    p.add_argument("--updates", type=int, default=4, help="updates per config (the first is a warm-up)")
+    p.add_argument("--scale", default="cpu", choices=["smoke", "cpu", "paper"])
+    p.add_argument("--out", default="runs/bench/pretrain", help="where the table and figure go")
+    p.add_argument("overrides", nargs="*", metavar="key=value")
+
+
+def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
+    from alp.config import load_config
+    from alp.rl.trainer import Pretrainer
+
+    cfg = load_config(name, scale, ["log.progress=false", "collect.enabled=false", "log.checkpoint_every=0",
+                                    "log.map_every=0", *overrides])
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        tr = Pretrainer(cfg, Path(d) / "run", log=False)
+        startup = time.perf_counter() - t0
+        try:
+            hist = [tr.train_update() for _ in range(max(2, updates))]
+        finally:
+            tr.close()
+    timed = hist[1:]
+    total = sum(m["perf/seconds_total"] for m in timed)
+    steps = len(timed) * tr.T * tr.num_envs
+    row = {"config": name, "scale": scale, "num_envs": tr.num_envs, "rollout": tr.T,
+           "arch": cfg["model"]["backbone"]["arch"], "width": cfg["model"]["backbone"]["width"],
+           "resolution": cfg["env"]["resolution"], "updates_timed": len(timed), "startup_s": round(startup, 1),
+           "steps_per_s": round(steps / total, 1)}
+    for p in PARTS:
+        row[f"share_{p}"] = round(sum(m[f"perf/seconds_{p}"] for m in timed) / total, 3)
+    row["share_other"] = round(1 - sum(row[f"share_{p}"] for p in PARTS), 3)
+    return row
+
+
+def bench_pretrain(args) -> int:
+    configs = getattr(args, "configs", None) or list(DEFAULT_CONFIGS)
+    scale = getattr(args, "scale", None) or "cpu"
+    updates = int(getattr(args, "updates", None) or 4)
+    out = Path(getattr(args, "out", None) or "runs/bench/pretrain")
+    overrides = getattr(args, "overrides", None) or []
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for name in configs:
+        row = bench_one(name, scale, updates, overrides)
+        rows.append(row)
+        print(f"{name:>12}: {row['steps_per_s']:7.1f} agent steps/s  " +
+              "  ".join(f"{p} {row[f'share_{p}']:.0%}" for p in PARTS), flush=True)
+    (out / "bench_pretrain.json").write_text(json.dumps(rows, indent=1))
+    lines = ["| config | envs | backbone | steps/s | env | act | reward | update | collect | other |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['config']} | {r['num_envs']} | {r['arch']} x{r['width']} | {r['steps_per_s']} | " +
+                     " | ".join(f"{r[f'share_{p}']:.0%}" for p in (*PARTS, "other")) + " |")
+    (out / "bench_pretrain.md").write_text("\n".join(lines) + "\n")
+    _figure(rows, out / "bench_pretrain.png")
+    print(f"wrote {out / 'bench_pretrain.md'} and {out / 'bench_pretrain.png'}")
+    return 0
+
+
+def _figure(rows: list[dict], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.5))
+    names = [r["config"] for r in rows]
+    a1.bar(names, [r["steps_per_s"] for r in rows], color="tab:blue")
+    a1.set_ylabel("agent steps / s")
+    a1.set_title("Stage 1 throughput")
+    bottom = [0.0] * len(rows)
+    for p in (*PARTS, "other"):
+        vals = [max(0.0, r[f"share_{p}"]) for r in rows]
+        a2.bar(names, vals, bottom=bottom, label=p)
+        bottom = [b + v for b, v in zip(bottom, vals)]
+    a2.set_ylabel("share of wall time")
+    a2.set_title("where the time goes")
+    a2.legend(fontsize=8, loc="upper right", bbox_to_anchor=(1.3, 1))
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
