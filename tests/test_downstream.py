@@ -1,0 +1,338 @@
+"""Stage 2: backbone init, the training loop's guarantees, bad inputs, and learning on real frames."""
+import json
+import math
+import warnings
+
+import pytest
+import torch
+import torch.nn as nn
+
+from alp.config import load_config
+from alp.downstream import engine
+from alp.downstream.commands import evaluate_model, finetune, load_trained
+from alp.downstream.depth import depth_model_from_config, evaluate_depth, resize_batch
+from alp.downstream.detection import body_of, evaluate_detection, hflip, maskrcnn_from_config
+from alp.errors import UserError
+from alp.models.backbone import build_backbone
+
+CPU = torch.device("cpu")
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """One torch thread, as the smoke config says (2 threads on 2 shared cores spin-wait); restored after."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def det_cfg(*overrides):
+    return load_config("detect", "smoke", ["device=cpu", *overrides])
+
+
+# ----------------------------------------------------------------------------- init
+
+
+@pytest.mark.parametrize("wrapped", [False, True])
+def test_repr_state_dict_loads_exactly_into_maskrcnn_and_depth(tmp_path, wrapped):
+    torch.manual_seed(1)
+    bb = build_backbone("resnet18", width=0.25)
+    for p in bb.parameters():  # not the default init, so a silent re-init would show
+        nn.init.normal_(p)
+    sd = bb.export_state_dict()
+    path = tmp_path / "repr.pt"
+    torch.save({"state_dict": sd, "arch": "resnet18", "width": 0.25} if wrapped else sd, path)
+
+    model = maskrcnn_from_config(det_cfg(f"init={path}", "model.width=0.25"))
+    got = body_of(model).state_dict()
+    assert set(got) == set(sd)
+    assert all(torch.equal(got[k], sd[k]) for k in sd)
+
+    dcfg = load_config("depth", "smoke", [f"init={path}", "model.width=0.25"])
+    got = depth_model_from_config(dcfg).encoder_body.state_dict()
+    assert all(torch.equal(got[k], sd[k]) for k in sd)
+
+
+def test_mismatched_checkpoint_names_keys(tmp_path):
+    sd = build_backbone("resnet18", width=0.25).export_state_dict()
+    cases = {
+        "width": (sd, "shape mismatches", "conv1.weight"),
+        "missing": ({k: v for k, v in sd.items() if k != "layer4.1.bn2.running_var"}, "missing keys",
+                    "layer4.1.bn2.running_var"),
+        "unexpected": ({**sd, "projector.weight": torch.zeros(3)}, "unexpected keys", "projector.weight"),
+    }
+    for name, (bad, kind, key) in cases.items():
+        path = tmp_path / f"{name}.pt"
+        torch.save(bad, path)
+        width = "0.5" if name == "width" else "0.25"
+        with pytest.raises(UserError) as e:
+            maskrcnn_from_config(det_cfg(f"init={path}", f"model.width={width}"))
+        msg = str(e.value)
+        assert kind in msg and key in msg and "\n" not in msg, msg
+
+    path = tmp_path / "meta.pt"
+    torch.save({"state_dict": sd, "arch": "resnet18", "width": 0.25}, path)
+    with pytest.raises(UserError, match="width=0.25"):
+        maskrcnn_from_config(det_cfg(f"init={path}", "model.width=0.5"))
+    with pytest.raises(UserError, match="neither scratch"):
+        maskrcnn_from_config(det_cfg(f"init={tmp_path / 'nope.pt'}"))
+    (tmp_path / "junk.pt").write_bytes(b"not torch")
+    with pytest.raises(UserError, match="not a readable torch file"):
+        maskrcnn_from_config(det_cfg(f"init={tmp_path / 'junk.pt'}"))
+
+
+def test_imagenet_init(tmp_path):
+    with pytest.raises(UserError, match="width 1.0"):
+        maskrcnn_from_config(det_cfg("init=imagenet", "model.width=0.5"))
+    # a local copy of torchvision-style weights (with its classifier) stands in for the download
+    import torchvision
+
+    tv = torchvision.models.resnet18().state_dict()
+    path = tmp_path / "r18.pth"
+    torch.save(tv, path)
+    model = maskrcnn_from_config(det_cfg("init=imagenet", f"init_file={path}", "model.width=1.0",
+                                         "model.fpn_channels=16"))
+    got = body_of(model).state_dict()
+    assert torch.equal(got["layer3.0.conv1.weight"], tv["layer3.0.conv1.weight"])
+    assert "fc.weight" not in got
+
+
+# ----------------------------------------------------------------------------- pieces
+
+
+def test_hflip_boxes_masks_depth():
+    img = torch.zeros(3, 4, 10)
+    img[:, :, 1] = 1.0
+    masks = torch.zeros(1, 4, 10, dtype=torch.uint8)
+    masks[0, 1:3, 1:4] = 1
+    t = {"boxes": torch.tensor([[1.0, 1.0, 4.0, 3.0]]), "masks": masks, "depth": torch.arange(10.0).expand(4, 10)}
+    im2, t2 = hflip(img, t)
+    assert im2[0, 0, 8] == 1.0
+    assert t2["boxes"].tolist() == [[6.0, 1.0, 9.0, 3.0]]
+    ys, xs = torch.nonzero(t2["masks"][0], as_tuple=True)
+    assert (xs.min(), xs.max() + 1) == (6, 9)  # the flipped mask lies exactly in the flipped box
+    assert t2["depth"][0, 0] == 9.0
+    assert t["boxes"].tolist() == [[1.0, 1.0, 4.0, 3.0]]  # input untouched
+
+
+def test_lr_schedule():
+    kw = dict(max_steps=100, warmup_steps=10, warmup_factor=0.1)
+    assert engine.lr_lambda(0, schedule="cosine", **kw) == pytest.approx(0.1)
+    assert engine.lr_lambda(5, schedule="cosine", **kw) == pytest.approx(0.55 * 0.5 * (1 + math.cos(math.pi * .05)))
+    assert engine.lr_lambda(50, schedule="cosine", **kw) == pytest.approx(0.5)
+    assert engine.lr_lambda(100, schedule="cosine", **kw) == pytest.approx(0.0)
+    step = dict(schedule="step", milestones=[0.5, 0.8], gamma=0.1, **kw)
+    assert [engine.lr_lambda(s, **step) for s in (20, 50, 79, 80)] == pytest.approx([1, 0.1, 0.1, 0.01])
+    with pytest.raises(UserError, match="cosine, step"):
+        engine.lr_lambda(0, schedule="linear", **kw)
+
+
+def _toy_fit(run_dir, *, max_steps, nan_at=None, resume=False, ckpt_every=2):
+    torch.manual_seed(0)
+    model = nn.Linear(3, 1)
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    tcfg = {"max_steps": max_steps, "warmup_steps": 0, "warmup_factor": 1.0, "schedule": "constant"}
+    sched = engine.build_scheduler(opt, tcfg)
+    x = torch.randn(8, 3)
+    calls = {"n": 0}
+
+    def loss_fn(m, batch):
+        calls["n"] += 1
+        loss = ((m(x) - 1) ** 2).mean()
+        if nan_at is not None and calls["n"] == nan_at:
+            loss = loss * float("nan")
+        return {"loss": loss, "n_images": 8}
+
+    def batches(epoch):
+        while True:
+            yield epoch, None
+
+    res = engine.fit(model, opt, sched, loss_fn, batches, run_dir=run_dir, config={"task": "toy"},
+                     max_steps=max_steps, device=CPU, ckpt_every=ckpt_every, resume=resume, progress=False,
+                     validate_fn=lambda m: {"score": -float(((m(x) - 1) ** 2).mean())})
+    return res, model
+
+
+def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
+    with pytest.raises(engine.TrainingDiverged) as e:
+        _toy_fit(tmp_path, max_steps=10, nan_at=6)
+    msg = str(e.value)
+    assert "non-finite loss at step 6" in msg and "last.pt (step 4)" in msg
+    ck = torch.load(tmp_path / "checkpoints" / "last.pt", weights_only=True)
+    assert ck["step"] == 4
+    assert all(torch.isfinite(v).all() for v in ck["model"].values())
+
+
+def test_resume_continues_from_checkpoint(tmp_path):
+    full, m_full = _toy_fit(tmp_path / "a", max_steps=6)
+    _toy_fit(tmp_path / "b", max_steps=4)
+    res, m_res = _toy_fit(tmp_path / "b", max_steps=6, resume=True)
+    assert res["step"] == 6 and full["step"] == 6
+    # the same data every step, so resuming from step 4 ends where the straight run does
+    assert torch.allclose(m_full.weight, m_res.weight) and torch.allclose(m_full.bias, m_res.bias)
+    saved = torch.load(tmp_path / "b" / "model.pt", weights_only=True)
+    assert saved["step"] == 6 and saved["config"] == {"task": "toy"}
+    with pytest.raises(UserError, match="does not exist"):
+        _toy_fit(tmp_path / "c", max_steps=2, resume=True)
+
+
+class ListDataset(torch.utils.data.Dataset):
+    def __init__(self, items):
+        self.items = items
+
+    def __len__(self):
+        return len(self.items)
+
+    def __getitem__(self, i):
+        return self.items[i]
+
+
+def _item(h, w, image_id, with_box=True):
+    masks = torch.zeros(1 if with_box else 0, h, w, dtype=torch.uint8)
+    if with_box:
+        masks[0, 2:10, 3:9] = 1
+    return torch.rand(3, h, w), {
+        "boxes": torch.tensor([[3.0, 2.0, 9.0, 10.0]]) if with_box else torch.zeros(0, 4),
+        "labels": torch.tensor([1] if with_box else [], dtype=torch.int64),
+        "masks": masks, "depth": torch.rand(h, w) + 0.5, "image_id": image_id}
+
+
+def test_evaluation_counts_images_and_handles_mixed_sizes():
+    model = maskrcnn_from_config(det_cfg()).eval()
+    ds = ListDataset([_item(40, 60, 0), _item(48, 64, 1), _item(40, 60, 2, with_box=False)])
+    with pytest.warns(UserWarning, match="absent"):
+        res = evaluate_detection(model, ds, CPU, batch_size=2)
+    assert res["n_images"] == 3
+    assert res["box_ap50_per_category"]["column"] is None and res["box_ap50_per_category"]["barrel"] is not None
+    dup = ListDataset([_item(40, 60, 0), _item(40, 60, 0)])  # two images, one id: one would be dropped
+    with pytest.raises(RuntimeError, match="partial"):
+        evaluate_detection(model, dup, CPU)
+
+    with pytest.raises(UserError, match="different sizes"):
+        resize_batch([torch.zeros(3, 4, 6), torch.zeros(3, 5, 6)], None, None)
+    x, d = resize_batch([torch.zeros(3, 4, 6), torch.zeros(3, 5, 6)], [torch.ones(4, 6), torch.zeros(5, 6)], (8, 12))
+    assert x.shape == (2, 3, 8, 12) and d.shape == (2, 8, 12) and d[1].max() == 0  # invalid stays invalid
+    dmodel = depth_model_from_config(load_config("depth", "smoke", ["device=cpu"]))
+    r = evaluate_depth(dmodel, ds, CPU, image_size=[32, 48])
+    assert r["n_images"] == 3 and math.isfinite(r["rmse"])
+
+    with pytest.raises(UserError, match="no images"):
+        evaluate_detection(model, ListDataset([]), CPU)
+    with pytest.raises(UserError, match="no images"):
+        engine.split_train_val(ListDataset([]), 0.1)
+
+
+def test_bad_files_are_one_line_errors(tmp_path, capsys):
+    from alp.cli import main
+    from alp.data.coco import CocoWriter
+
+    assert main(["evaluate", str(tmp_path / "missing"), "--split", "test", "--data", str(tmp_path)]) == 2
+    assert "not found" in capsys.readouterr().err
+    CocoWriter(tmp_path / "empty").close()
+    assert main(["finetune", "detect", "--data", str(tmp_path / "empty"), "--init", "scratch",
+                 "--out", str(tmp_path / "run")]) == 2
+    assert "empty dataset" in capsys.readouterr().err
+    (tmp_path / "notmodel.pt").write_bytes(b"x")
+    with pytest.raises(UserError, match="not a readable torch file"):
+        load_trained(tmp_path / "notmodel.pt")
+
+
+# ----------------------------------------------------------------------------- real frames
+
+
+@pytest.fixture(scope="module")
+def real_frames(tmp_path_factory):
+    """8 simulator frames (train-split maps, random poses) that each show at least one labelled object."""
+    from alp.data.coco import CocoWriter
+    from alp.envs.doom_env import make_env
+
+    out = tmp_path_factory.mktemp("frames") / "train"
+    env = make_env({"scenes": ["MAP01", "MAP02", "MAP03", "MAP04"], "resolution": "160x120", "labels": True})
+    kept = 0
+    try:
+        with CocoWriter(out) as writer:
+            for seed in range(300):
+                obs, info = env.reset(seed=seed)
+                if info["objects"]:
+                    writer.add(obs["rgb"], info["depth"], info["instances"], info["objects"],
+                               meta={"scene": info["scene"], "pose": [float(v) for v in info["pose"]], "seed": seed})
+                    kept += 1
+                    if kept == 8:
+                        break
+    finally:
+        env.close()
+    assert kept == 8
+    return out
+
+
+def test_maskrcnn_overfits_real_frames(real_frames, tmp_path):
+    from alp.data.coco import CocoDataset
+
+    ds = CocoDataset(real_frames, load_depth=False)
+    cfg = det_cfg("train.max_steps=150", "train.val_fraction=0", "train.hflip=0", "train.lr=0.02",
+                  "model.width=0.5", "model.fpn_channels=64")
+    model0 = maskrcnn_from_config(cfg).eval()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        before = evaluate_detection(model0, ds, CPU)
+    with pytest.warns(UserWarning, match="no instances of"):  # 8 frames never hold all six classes
+        finetune("detect", cfg, tmp_path / "run", dataset=ds, progress=False)
+    task, model, _, _ = load_trained(tmp_path / "run")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        after = evaluate_detection(model, ds, CPU)
+    assert task == "detect" and after["n_images"] == 8
+    assert after["box_ap50"] > 50, after
+    assert after["mask_ap50"] > 30, after
+    assert after["box_ap50"] > before["box_ap50"] + 30
+    assert None in after["box_ap50_per_category"].values()  # absent classes stay absent
+
+
+def test_depth_learns_real_frames(real_frames, tmp_path):
+    from alp.data.coco import CocoDataset
+
+    ds = CocoDataset(real_frames)
+    cfg = load_config("depth", "smoke", ["device=cpu", "train.max_steps=100", "train.val_fraction=0",
+                                         "train.hflip=0"])
+    finetune("depth", cfg, tmp_path / "run", dataset=ds, progress=False)
+    _, model, cfg, _ = load_trained(tmp_path / "run")
+    res = evaluate_depth(model, ds, CPU, image_size=cfg["image_size"])
+    assert res["n_images"] == 8
+    assert res["rmse"] < 0.5 * res["rmse_mean_baseline"], res
+
+
+def test_cli_finetune_evaluate_show_resume(real_frames, tmp_path):
+    from alp.cli import main
+
+    run = tmp_path / "run"
+    common = ["--data", str(real_frames), "--init", "scratch", "--out", str(run), "--no-progress"]
+    assert main(["finetune", "detect", *common, "train.max_steps=4", "train.val_fraction=0.25"]) == 0
+    assert (run / "config.yaml").is_file() and (run / "model.pt").is_file()
+    assert main(["finetune", "detect", *common, "train.max_steps=4"]) == 2  # refuses to overwrite a run
+    assert main(["finetune", "detect", "--out", str(run), "--resume", "--no-progress", "train.max_steps=6"]) == 0
+    assert torch.load(run / "checkpoints" / "last.pt", weights_only=True)["step"] == 6
+    assert main(["finetune", "detect", "--out", str(run), "--resume", "train.lr=0.5"]) == 2
+
+    assert main(["evaluate", str(run), "--split", "train", "--data", str(real_frames)]) == 0
+    rec = json.loads((run / "eval_train.json").read_text())
+    assert rec["n_images"] == 8 and rec["split"] == "train" and rec["task"] == "detect"
+    assert rec["code_version"]["alp"] and "box_ap50" in rec["metrics"] and rec["config"]["task"] == "detect"
+    assert rec["model"].endswith("model.pt") and rec["data"] == str(real_frames.resolve())
+    rec2 = evaluate_model(run, real_frames, backend="faster_coco_eval")
+    for key in ("box_ap50", "mask_ap50"):
+        a, b = rec["metrics"][key], rec2["metrics"][key]
+        assert (a is None and b is None) or a == pytest.approx(b, abs=1e-6)
+
+    png = tmp_path / "pred.png"
+    assert main(["show-predictions", str(run), str(real_frames), "--out", str(png), "--num", "2"]) == 0
+    assert png.stat().st_size > 1000
+
+    drun = tmp_path / "drun"
+    assert main(["finetune", "depth", "--data", str(real_frames), "--init", "scratch", "--out", str(drun),
+                 "--no-progress", "train.max_steps=3"]) == 0
+    assert main(["evaluate", str(drun), "--split", "test", "--data", str(real_frames),
+                 "--out", str(tmp_path / "d.json")]) == 0
+    drec = json.loads((tmp_path / "d.json").read_text())
+    assert drec["metrics"]["n_images"] == 8 and drec["metrics"]["rmse"] > 0
+    assert main(["show-predictions", str(drun), str(real_frames), "--out", str(tmp_path / "d.png"), "--num", "2"]) == 0
