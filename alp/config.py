@@ -90,6 +90,12 @@ def parse_overrides(items: Iterable[str]) -> dict:
             val = yaml.safe_load(raw) if raw != "" else ""
         except yaml.YAMLError:
             val = raw
+        if isinstance(val, str):
+            # YAML 1.1 reads "1e-4" as a string; users mean a number.
+            try:
+                val = float(val)
+            except ValueError:
+                pass
         node = out
         parts = key.strip().split(".")
         for p in parts[:-1]:

@@ -64,7 +64,7 @@ def draw_map(ax, geo: MapGeometry, show_free: bool = True, show_objects: bool = 
         for cid, name in CATEGORY_NAMES.items():
             pts = np.array([(x, y) for n, x, y in geo.objects if category_of(n) == cid]).reshape(-1, 2)
             if len(pts):
-                ax.scatter(pts[:, 0], pts[:, 1], s=6, c=colours[cid], label=name, zorder=3)
+                ax.scatter(pts[:, 0], pts[:, 1], s=4, c=colours[cid], label=name, zorder=3, alpha=0.6)
     x0, y0, x1, y1 = geo.bounds
     ax.set_xlim(x0 - 32, x1 + 32)
     ax.set_ylim(y0 - 32, y1 + 32)
@@ -73,15 +73,15 @@ def draw_map(ax, geo: MapGeometry, show_free: bool = True, show_objects: bool = 
     ax.set_yticks([])
 
 
-def draw_poses(ax, poses: np.ndarray, colour="tab:blue", arrow: float = 48.0, label: str | None = None) -> None:
+def draw_poses(ax, poses: np.ndarray, colour="magenta", arrow: float = 96.0, label: str | None = None) -> None:
     """Poses [N, 3] (x, y, heading deg) as dots with heading arrows."""
     poses = np.asarray(poses, dtype=float).reshape(-1, 3)
     if not len(poses):
         return
     h = np.deg2rad(poses[:, 2])
     ax.quiver(poses[:, 0], poses[:, 1], np.cos(h) * arrow, np.sin(h) * arrow, color=colour, angles="xy",
-              scale_units="xy", scale=1, width=0.003, zorder=4)
-    ax.scatter(poses[:, 0], poses[:, 1], s=8, c=colour, zorder=5, label=label)
+              scale_units="xy", scale=1, width=0.006, zorder=6)
+    ax.scatter(poses[:, 0], poses[:, 1], s=30, c=colour, edgecolors="k", linewidths=0.6, zorder=7, label=label)
 
 
 def save_figure(fig, out_png: str | os.PathLike) -> Path:
