@@ -143,3 +143,12 @@ def test_alp_reward_loss_does_not_reach_shared_backbone():
     nets.reward_model.loss(obs, feats, {})["loss"].backward()
     assert _grad_norm(nets.actor_critic.backbone) == 0.0
     assert _grad_norm(nets.reward_model.head) > 0
+
+
+def test_encode_rgb_equals_backbone_forward():
+    from alp.models.policy import encode_rgb
+    torch.manual_seed(0)
+    bb = build_backbone("resnet18", 0.125).eval()
+    x = torch.randint(0, 255, (3, 24, 32, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        assert torch.allclose(encode_rgb(bb, x), bb(x.permute(0, 3, 1, 2)), atol=1e-4)

@@ -95,8 +95,12 @@ def test_ddppo_two_ranks_keep_identical_weights(tmp_path):
         "    sd = tr.nets.actor_critic.state_dict()\n"
         "    flat = torch.cat([v.float().flatten() for v in sd.values()])\n"
         "    torch.save(flat, f'{sys.argv[1]}/weights_rank{tr.rank}.pt')\n")
+    import socket
+    with socket.socket() as sock:  # a free port for the rendezvous
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29517",
+    subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", f"--master_port={port}",
                     str(script), str(tmp_path / "run")], check=True, env=env, timeout=600)
     w0 = torch.load(tmp_path / "run" / "weights_rank0.pt")
     w1 = torch.load(tmp_path / "run" / "weights_rank1.pt")

@@ -75,8 +75,8 @@ scales:
     log: {checkpoint_every: 4, map_every: 8}
   cpu:
     num_envs: 8
-    total_frames: 200000
-    model: {backbone: {arch: resnet18, width: 0.25}, hidden_size: 256}
+    total_frames: 100000
+    model: {backbone: {arch: resnet18, width: 0.125}, hidden_size: 256}
     collect: {images_per_scene: 100, events: 20}
     log: {checkpoint_every: 50, map_every: 100}
   paper: {}

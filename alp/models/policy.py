@@ -8,7 +8,26 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 from torch.distributions import Categorical
+
+from alp.models.backbone import Backbone
+
+
+def encode_rgb(backbone: nn.Module, rgb: torch.Tensor) -> torch.Tensor:
+    """``[B, H, W, 3]`` uint8 frames -> backbone features ``[B, D]``.
+
+    For the ResNet ``Backbone`` with its 2x2 input pool this pools *before* normalising:
+    both are linear, so it is the same function as ``backbone(x)`` (up to rounding), but
+    the per-pixel float work runs at a quarter of the pixels, which halves the cost of a
+    thin backbone's forward pass on a CPU.
+    """
+    x = rgb.permute(0, 3, 1, 2)  # [B, H, W, 3] -> [B, 3, H, W]
+    if isinstance(backbone, Backbone) and isinstance(backbone.input_pool, nn.AvgPool2d) and x.dtype == torch.uint8:
+        x = F.avg_pool2d(x.float(), 2).mul_(1.0 / 255.0)
+        x = (x - backbone.mean) / backbone.std
+        return backbone.body.forward_stages(x)[-1].mean(dim=(2, 3))  # [B, C, h, w] -> [B, C]
+    return backbone(x)
 
 
 class ActorCritic(nn.Module):
@@ -37,7 +56,7 @@ class ActorCritic(nn.Module):
 
     def encode(self, rgb: torch.Tensor) -> torch.Tensor:
         """``[B, H, W, 3]`` uint8 -> features ``[B, D]``."""
-        return self.backbone(rgb.permute(0, 3, 1, 2))  # [B, H, W, 3] -> [B, 3, H, W]
+        return encode_rgb(self.backbone, rgb)
 
     def core(self, feats: torch.Tensor, prev_actions: torch.Tensor, state: torch.Tensor,
              masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -12,6 +12,7 @@ import torch
 import torch.nn as nn
 
 from alp.models.heads import CRLHead, IDMHead, RNDHead, augment
+from alp.models.policy import encode_rgb
 from alp.rl.storage import idm_windows
 
 
@@ -82,11 +83,10 @@ class RNDReward(nn.Module):
         """rgb ``[B, H, W, 3]`` uint8 or the shared features ``[B, D]`` -> error ``[B]``."""
         if self.encoder is None:
             return self.head.error(shared_feats.detach())
-        x = rgb.permute(0, 3, 1, 2)
         with torch.no_grad():
             self.target_encoder.eval()
-            target = self.head.target(self.target_encoder(x))
-        return (self.head.predictor(self.encoder(x)) - target).pow(2).mean(dim=1)
+            target = self.head.target(encode_rgb(self.target_encoder, rgb))
+        return (self.head.predictor(encode_rgb(self.encoder, rgb)) - target).pow(2).mean(dim=1)
 
     @torch.no_grad()
     def rewards(self, rgb, shared_feats) -> tuple[torch.Tensor, dict]:
@@ -212,7 +212,7 @@ class IDMLoss(nn.Module):
         obs = batch["obs"]  # [T+1, n, H, W, 3]
         T1, n = obs.shape[:2]
         if self.encoder is not None:
-            feats = self.encoder(obs.flatten(0, 1).permute(0, 3, 1, 2)).view(T1, n, -1)
+            feats = encode_rgb(self.encoder, obs.flatten(0, 1)).view(T1, n, -1)
         t_idx, n_idx = idm_windows(batch["dones"], self.k)
         if t_idx.numel() == 0:
             zero = feats.sum() * 0.0

@@ -120,7 +120,7 @@ def make_envs(env_cfg: dict, num_envs: int, seed: int):
 
 def _coverage_tracker(scene: str):
     try:
-        from alp.envs.coverage import CoverageTracker
+        from alp.eval.maps import CoverageTracker
     except ImportError:
         return None
     return CoverageTracker(scene)
@@ -561,14 +561,16 @@ class Pretrainer:
         if not self.last_trajectories or not self.is_main:
             return
         try:
-            from alp.envs.maps import draw_trajectories
+            from alp.eval.maps import render_scene_maps
         except ImportError:
             return
-        scene = self.last_trajectories[-1][0]
-        trajs = [p for s, p in self.last_trajectories if s == scene]
-        out = self.run_dir / "maps" / f"update{self.update:06d}_{scene.replace(':', '_').replace('/', '_')}.png"
+        by_scene: dict[str, list] = {}
+        for scene, poses in self.last_trajectories[-6:]:  # the latest finished episodes
+            by_scene.setdefault(scene, []).append(poses)
+        out = self.run_dir / "maps" / f"trajectories_update{self.update:06d}.png"
         out.parent.mkdir(parents=True, exist_ok=True)
-        draw_trajectories(scene, trajs, str(out))
+        render_scene_maps(by_scene, out, trajectories=True,
+                          title=f"{self.cfg.get('name')} update {self.update}: latest episodes")
 
     # ---- checkpoints ------------------------------------------------------------------
     def _ckpt_path(self) -> Path:
