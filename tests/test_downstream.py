@@ -82,6 +82,17 @@ def test_mismatched_checkpoint_names_keys(tmp_path):
         maskrcnn_from_config(det_cfg(f"init={tmp_path / 'junk.pt'}"))
 
 
+def test_backbone_shape_is_taken_from_repr_metadata(tmp_path):
+    path = tmp_path / "repr.pt"
+    torch.save({"state_dict": build_backbone("resnet18", width=0.5).export_state_dict(), "arch": "resnet18",
+                "width": 0.5, "norm": "bn"}, path)
+    cfg = det_cfg(f"init={path}")
+    assert engine.adopt_init_backbone(cfg) == [f"model.width=0.5 (from {path}; config had 0.125)"]
+    maskrcnn_from_config(cfg)  # loads strictly
+    cfg = det_cfg(f"init={path}", "model.width=0.25")
+    assert engine.adopt_init_backbone(cfg, explicit={"width"}) == [] and cfg["model"]["width"] == 0.25
+
+
 def test_imagenet_init(tmp_path):
     with pytest.raises(UserError, match="width 1.0"):
         maskrcnn_from_config(det_cfg("init=imagenet", "model.width=0.5"))
@@ -336,3 +347,28 @@ def test_cli_finetune_evaluate_show_resume(real_frames, tmp_path):
     drec = json.loads((tmp_path / "d.json").read_text())
     assert drec["metrics"]["n_images"] == 8 and drec["metrics"]["rmse"] > 0
     assert main(["show-predictions", str(drun), str(real_frames), "--out", str(tmp_path / "d.png"), "--num", "2"]) == 0
+
+
+def test_vit_depth_decoder_shapes_and_init(tmp_path):
+    from alp.downstream.depth import ViTDepth, depth_loss
+    from alp.models.backbone import ViTBackbone
+
+    torch.manual_seed(0)
+    enc = ViTBackbone("vit_b_16", image_size=32)
+    sd = enc.export_state_dict()
+    path = tmp_path / "vit.pt"
+    torch.save(sd, path)
+    cfg = load_config("depth", "paper", [f"init={path}", "model.vit_image_size=32", "model.vit_decoder_dim=32",
+                                          "model.vit_decoder_layers=1"])
+    model = depth_model_from_config(cfg, init_depth=2.0)
+    assert isinstance(model, ViTDepth) and model.decoder.layers[0].self_attn.num_heads == 8
+    got = model.encoder_body.state_dict()
+    assert all(torch.equal(got[k], sd[k]) for k in sd)
+    x = torch.rand(2, 3, 24, 32)
+    pred = model(x)
+    assert pred.shape == (2, 24, 32) and bool((pred > 0).all())
+    assert pred.mean().item() == pytest.approx(2.0, rel=1e-3)  # readout starts at the training mean depth
+    target = torch.full((2, 24, 32), 3.0)
+    target[:, :4] = 0  # invalid rows are not in the loss
+    assert depth_loss(pred, target, "l1").item() == pytest.approx(1.0, rel=1e-3)
+    depth_loss(pred, target, "silog").backward()

@@ -49,14 +49,14 @@ scales:
   smoke:
     torch_threads: 1
     image_size: [120, 160]
-    model: {arch: resnet18, width: 0.25, decoder_channels: 32}
+    model: {arch: resnet18, width: 0.125, decoder_channels: 32}
     train: {batch_size: 4, lr: 2.0e-3, max_steps: 30, warmup_steps: 5, val_max_images: 8, val_every: 0,
             ckpt_every: 0, log_every: 5, workers: 0}
     eval: {batch_size: 8, workers: 0}
   cpu:
     torch_threads: 1
     image_size: [120, 160]
-    model: {arch: resnet18, width: 0.5, decoder_channels: 64}
+    model: {arch: resnet18, width: 0.25, decoder_channels: 64}
     train: {batch_size: 8, lr: 1.0e-3, max_steps: 1500, warmup_steps: 50, val_max_images: 100, val_every: 500,
             ckpt_every: 250, log_every: 10, workers: 1}
     eval: {batch_size: 16, workers: 1}

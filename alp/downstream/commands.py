@@ -220,7 +220,7 @@ def show_predictions(model, data, out_png, *, num: int = 4, seed: int = 0, score
 
 
 def _cmd_finetune(args) -> int:
-    from alp.downstream.engine import torch_load
+    from alp.downstream.engine import adopt_init_backbone, torch_load
 
     task = args.task
     if args.resume:
@@ -250,6 +250,9 @@ def _cmd_finetune(args) -> int:
         if not args.init:
             raise UserError("finetune needs --init scratch|imagenet|PATH")
         cfg = load_config(task, args.scale, [*args.overrides, f"data={args.data}", f"init={args.init}"])
+        explicit = set(parse_overrides(args.overrides).get("model", {}))
+        for note in adopt_init_backbone(cfg, explicit):
+            print(f"alp finetune {task}: {note}", file=sys.stderr)
         run_dir = Path(args.out or f"runs/finetune/{task}-{_init_tag(args.init)}-{args.scale}")
         if (run_dir / "checkpoints" / "last.pt").exists() or (run_dir / "model.pt").exists():
             raise UserError(f"run dir {run_dir} already holds a run; pass --resume to continue it or another --out")

@@ -118,6 +118,26 @@ def init_state_dict(init: str, arch: str, width: float, init_file: str | None = 
     return sd
 
 
+# What shapes the weights; the input pool is the downstream model's choice, kept from its config.
+BACKBONE_META_KEYS = ("arch", "width", "norm")
+
+
+def adopt_init_backbone(cfg: dict, explicit: set[str] = frozenset()) -> list[str]:
+    """Take ``model.arch/width/norm`` from an init file's metadata (``alp pretrain``'s
+    repr.pt records them), except keys the user set explicitly (``explicit``, e.g. ``{"width"}``),
+    which stay and are checked strictly at load. Edits ``cfg`` in place; returns notes on what changed."""
+    init = str(cfg.get("init"))
+    if init in ("scratch", "imagenet") or not Path(init).is_file():
+        return []
+    _, meta = unwrap_state_dict(torch_load(init, "init checkpoint"))
+    notes = []
+    for key in BACKBONE_META_KEYS:
+        if key in cfg["model"] and key in meta and key not in explicit and meta[key] != cfg["model"][key]:
+            notes.append(f"model.{key}={meta[key]} (from {init}; config had {cfg['model'][key]})")
+            cfg["model"][key] = meta[key]
+    return notes
+
+
 # ----------------------------------------------------------------------------- data
 
 
@@ -251,7 +271,8 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
     Files in ``run_dir``: ``checkpoints/last.pt`` (model, optimizer, scheduler, scaler, step,
     epoch, best, config; every ``ckpt_every`` steps and at the end), ``model.pt`` (the weights with
     the best ``validate_fn(model)[score_key]``; the last weights without validation), ``tb/``.
-    Returns ``{"step", "best", "seconds", "images_per_s"}``.
+    Returns ``{"step", "best", "seconds", "images_per_s", "val_seconds"}``; ``seconds`` and
+    ``images_per_s`` count training steps only (validation excluded), for this session.
     """
     from torch.utils.tensorboard import SummaryWriter
     from tqdm import tqdm
@@ -283,7 +304,8 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
                            "val": metrics, "code_version": code_version()}, model_path)
 
     def run_validation():
-        nonlocal best
+        nonlocal best, val_seconds
+        t_val = time.perf_counter()
         model.eval()
         metrics = validate_fn(model)
         model.train()
@@ -294,12 +316,13 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
         if score is not None and math.isfinite(score) and score > best["score"]:
             best = {"score": float(score), "step": step, "metrics": metrics}
             save_model(metrics)
+        val_seconds += time.perf_counter() - t_val
         return metrics
 
     writer = SummaryWriter(str(run_dir / "tb"))
     model.train()
     bar = tqdm(total=max_steps, initial=step, disable=not progress, desc=f"finetune {task}", dynamic_ncols=True)
-    t0, n_images, last_good = time.perf_counter(), 0, (step if resume else None)
+    t0, n_images, last_good, val_seconds = time.perf_counter(), 0, (step if resume else None), 0.0
     it = batches(epoch)
     try:
         while step < max_steps:
@@ -328,14 +351,15 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
                     if isinstance(v, torch.Tensor) and v.numel() == 1:
                         writer.add_scalar(f"train/{k}", float(v.detach()), step)
                 writer.add_scalar("train/lr", optimizer.param_groups[0]["lr"], step)
-                writer.add_scalar("train/images_per_s", n_images / max(1e-9, time.perf_counter() - t0), step)
+                writer.add_scalar("train/images_per_s",
+                                  n_images / max(1e-9, time.perf_counter() - t0 - val_seconds), step)
                 bar.set_postfix(loss=f"{float(loss.detach()):.3f}", lr=f"{optimizer.param_groups[0]['lr']:.2g}")
             if validate_fn is not None and val_every and step % val_every == 0 and step != max_steps:
                 run_validation()
             if ckpt_every and step % ckpt_every == 0:
                 save_checkpoint()
                 last_good = step
-        seconds = time.perf_counter() - t0
+        seconds = time.perf_counter() - t0 - val_seconds  # training only: validation time left out
         if validate_fn is not None and best["step"] != step:
             run_validation()
         if validate_fn is None or best["step"] is None:
@@ -344,4 +368,5 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
     finally:
         bar.close()
         writer.close()
-    return {"step": step, "best": best, "seconds": seconds, "images_per_s": n_images / max(1e-9, seconds)}
+    return {"step": step, "best": best, "seconds": seconds, "images_per_s": n_images / max(1e-9, seconds),
+            "val_seconds": val_seconds}
