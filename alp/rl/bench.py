@@ -97,3 +97,43 @@ def _figure(rows: list[dict], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def read_scalars(run_dir: str | Path, tag: str) -> tuple[list[float], list[float]]:
+    """(frames, values) of one TensorBoard scalar of a pretraining run."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(Path(run_dir) / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    if tag not in acc.Tags().get("scalars", []):
+        return [], []
+    ev = acc.Scalars(tag)
+    return [e.step for e in ev], [e.value for e in ev]
+
+
+def plot_curves(runs: dict[str, str | Path], tag: str, out_png: str | Path, smooth: int = 5) -> dict[str, float]:
+    """One line per run of ``tag`` against frames (moving average over ``smooth`` points);
+    returns each run's mean over its last quarter."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    summary = {}
+    for name, d in runs.items():
+        x, y = read_scalars(d, tag)
+        if not y:
+            continue
+        y = np.asarray(y)
+        k = max(1, min(smooth, len(y)))
+        ys = np.convolve(y, np.ones(k) / k, mode="valid")
+        ax.plot(np.asarray(x)[k - 1:], ys, label=name)
+        summary[name] = float(y[-max(1, len(y) // 4):].mean())
+    ax.set_xlabel("agent steps")
+    ax.set_ylabel(tag)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=100)
+    plt.close(fig)
+    return summary
