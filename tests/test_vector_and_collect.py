@@ -18,11 +18,16 @@ def test_killed_worker_is_replaced_others_continue():
             obs, _, _, _, info = venv.step([0, 1])
         before = info["pose"].copy()
         pids = venv.worker_pids()
+        engines = venv.engine_pids()
+        assert all(engines), "each worker runs a ViZDoom engine process"
         venv.kill_worker(1)
         obs, _, _, trunc, info = venv.step([1, 1])
         assert info["worker_restarted"].tolist() == [False, True]
         assert trunc.tolist() == [False, True] and info["episode_end"][1]
         assert venv.worker_pids()[0] == pids[0] and venv.worker_pids()[1] != pids[1]
+        import os
+        for pid in engines[1]:  # the dead worker's engine was not left behind
+            assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
         # Worker 0 carried on its episode: one left turn from where it was.
         assert info["pose"][0][:2].tolist() == before[0][:2].tolist()
         assert info["step"][0] == 6 and info["step"][1] == 0

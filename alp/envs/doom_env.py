@@ -74,6 +74,9 @@ class DoomEnv(gym.Env):
         # episode so a frame depends only on our seeds, not on the process's history.
         self._game.set_seed(int(engine_seed) % (2**31))
         self._game.new_episode()
+        # Invulnerable: damaging floors (nukage) would otherwise kill the player in long
+        # runs. A new episode clears cheats, so this is sent every time.
+        self._game.send_game_command("god")
         self._game.make_action([0, 0], FREEZE_TICS)
 
     def _engine_angle(self) -> float:
@@ -136,6 +139,12 @@ class DoomEnv(gym.Env):
         else:
             raise ValueError(f"invalid action {action!r}; valid: 0 (forward), 1 (left), 2 (right)")
         self._step += 1
+        if self._game.is_player_dead() or self._game.get_state() is None:
+            # Should not happen with god mode; if it does, end the episode cleanly rather
+            # than crash a long run (the last frame is returned again).
+            info = {"pose": self._pose.copy(), "scene": self._map, "episode_id": self._episode, "step": self._step,
+                    "blocked": blocked, "died": True, **self._last_labels}
+            return {"rgb": self._last_rgb}, 0.0, False, True, info
         obs, info = self._observe(blocked)
         truncated = self._step >= self.max_steps
         return obs, 0.0, False, truncated, info
@@ -149,6 +158,7 @@ class DoomEnv(gym.Env):
             info["instances"], info["objects"] = instance_labels(st.labels_buffer, st.labels, self.min_box_side,
                                                                  self.min_fill)
         self._last_rgb = st.screen_buffer
+        self._last_labels = {k: info[k] for k in ("depth", "instances", "objects") if k in info}
         return {"rgb": st.screen_buffer}, info
 
     def render(self):

@@ -15,6 +15,7 @@ and ``instances`` [N, H, W].
 from __future__ import annotations
 
 import multiprocessing as mp
+import time
 import traceback
 from typing import Any
 
@@ -34,7 +35,26 @@ def _views(shared: dict, shapes: dict, i: int | None = None) -> dict[str, np.nda
     return out
 
 
+def _child_pids(pid: int) -> list[int]:
+    """Child processes of ``pid`` (Linux /proc; empty elsewhere). ViZDoom runs its engine
+    as a child process, which outlives a worker that is killed."""
+    import glob
+
+    out = []
+    for f in glob.glob(f"/proc/{pid}/task/*/children"):
+        try:
+            out += [int(x) for x in open(f).read().split()]
+        except OSError:
+            pass
+    return out
+
+
 def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: dict) -> None:
+    import signal
+
+    # Ctrl-C in a terminal reaches the whole process group: let the parent decide
+    # (checkpoint, then close us) instead of workers dying mid-step.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     buf = _views(shared, shapes, index)
     env = None
     try:
@@ -112,6 +132,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         self._bufs = _views(self._shared, self._shapes)
         self.restarts = np.zeros(self.num_envs, dtype=np.int64)
         self._procs: list = [None] * self.num_envs
+        self._engine_pids: list[list[int]] = [[] for _ in range(self.num_envs)]
         self._pipes: list = [None] * self.num_envs
         for i in range(self.num_envs):
             self._start(i)
@@ -130,13 +151,19 @@ class DoomVectorEnv(gym.vector.VectorEnv):
     def _recv(self, i: int) -> tuple[str, Any]:
         pipe = self._pipes[i]
         try:
-            if not pipe.poll(self.timeout):
-                return "dead", None
+            # Poll in slices and check the process: a killed worker's pipe does not
+            # reach EOF while its ViZDoom engine (which inherited the pipe) lives on.
+            deadline = time.monotonic() + self.timeout
+            while not pipe.poll(0.05):
+                if not self._procs[i].is_alive() or time.monotonic() > deadline:
+                    return "dead", None
             status, msg = pipe.recv()
         except (EOFError, ConnectionResetError, BrokenPipeError, OSError):
             return "dead", None
         if status != "ok":
             return status, msg
+        if not self._engine_pids[i]:
+            self._engine_pids[i] = _child_pids(self._procs[i].pid)
         pose, scene, ep, step, blocked, end, term, trunc, fp, objects = msg
         return "ok", {"pose": pose, "scene": scene, "episode_id": ep, "step": step, "blocked": blocked,
                       "episode_end": end, "terminated": term, "truncated": trunc,
@@ -157,6 +184,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
             p.kill()
         if p is not None:
             p.join(timeout=5)
+        self._kill_engines(i)
         self.restarts[i] += 1
         self._start(i)
         self._send(i, ("reset", None))
@@ -221,6 +249,21 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         truncated = np.array([r.get("truncated", False) for r in results])
         return {"rgb": self._bufs["rgb"].copy()}, rewards, terminated, truncated, infos
 
+    def _kill_engines(self, i: int) -> None:
+        import os
+        import signal
+
+        for pid in self._engine_pids[i]:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        self._engine_pids[i] = []
+
+    def engine_pids(self) -> list[list[int]]:
+        """ViZDoom engine processes of each worker."""
+        return [list(p) for p in self._engine_pids]
+
     def kill_worker(self, i: int) -> None:
         """Kill worker ``i`` abruptly (SIGKILL), as a crash would; for tests and drills."""
         self._procs[i].kill()
@@ -232,9 +275,11 @@ class DoomVectorEnv(gym.vector.VectorEnv):
     def close_extras(self, **kwargs):
         for i in range(self.num_envs):
             self._send(i, ("close", None))
-        for p in self._procs:
+        for i, p in enumerate(self._procs):
             if p is not None:
                 p.join(timeout=5)
                 if p.is_alive():
                     p.kill()
+                    p.join(timeout=5)
+                    self._kill_engines(i)
         self.closed = True
