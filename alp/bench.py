@@ -171,8 +171,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--resolution", default="160x120")
     e.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
     e.set_defaults(func=bench_env)
-    try:
-        from alp.rl.bench import add_bench_commands
-    except ImportError:
-        return
-    add_bench_commands(bsub)
+    from alp.rl.bench import add_bench_args, bench_pretrain
+
+    t = bsub.add_parser("pretrain", help="agent steps/s of the training loop with time shares (random, rnd, rnd_alp, ppo_sf)")
+    add_bench_args(t)
+    t.set_defaults(func=bench_pretrain)
+    p.set_defaults(func=lambda args: p.print_help())
