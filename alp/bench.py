@@ -29,29 +29,43 @@ def _trajectory(steps: int, resolution: str, seed: int) -> tuple[tuple, list[int
     return start, actions, targets
 
 
-def _raw_vizdoom_steps(path, resolution: str) -> float:
-    """A bare ViZDoom loop over the same path: same map, resolution and buffers (RGB,
-    depth, labels), one tic per action, every buffer read. Turns are the same delta
-    button; forward is a warp to where our env went. So it renders exactly our frames,
-    and the gap to our env is our overhead (collision test, labels, depth, API)."""
+def _raw_game(start, resolution: str):
+    """A bare DoomGame on MAP01 with RGB, depth and labels, placed at ``start``."""
+    import vizdoom
+
     from alp.envs.scenes import resolve_scene
     from alp.envs.vizdoom_game import make_game
 
-    (x, y, h), actions, targets = path
+    x, y, h = start
     g = make_game(resolve_scene("freedoom2:MAP01"), resolution, depth=True, labels=True, info=False, seed=0)
     g.new_episode()
     g.make_action([0, 0], 8)
     g.send_game_command(f"warp {int(round(x))} {int(round(y))}")
-    g.make_action([0, (g.get_game_variable(__import__("vizdoom").GameVariable.ANGLE) - h + 180) % 360 - 180], 1)
+    g.make_action([0, (g.get_game_variable(vizdoom.GameVariable.ANGLE) - h + 180) % 360 - 180], 1)
+    return g
+
+
+def _raw_step(g, a: int, target: tuple[int, int]) -> None:
+    """One agent action the plain way: the same delta button for turns, a warp to where
+    our env went for forward; then read every buffer."""
+    if a == 0:
+        g.send_game_command(f"warp {target[0]} {target[1]}")
+        g.make_action([0, 0], 1)
+    else:
+        g.make_action([0, -30.0 if a == 1 else 30.0], 1)
+    st = g.get_state()
+    _ = (st.screen_buffer, st.depth_buffer, st.labels_buffer, st.labels)
+
+
+def _raw_vizdoom_steps(path, resolution: str) -> float:
+    """A bare ViZDoom loop over the same path: same map, resolution and buffers, one tic
+    per action. It renders exactly our frames, so the gap to our env is our overhead
+    (collision test, labels, depth, API)."""
+    start, actions, targets = path
+    g = _raw_game(start, resolution)
     t0 = time.perf_counter()
-    for a, (tx, ty) in zip(actions, targets):
-        if a == 0:
-            g.send_game_command(f"warp {tx} {ty}")
-            g.make_action([0, 0], 1)
-        else:
-            g.make_action([0, -30.0 if a == 1 else 30.0], 1)
-        st = g.get_state()
-        _ = (st.screen_buffer, st.depth_buffer, st.labels_buffer, st.labels)
+    for a, tgt in zip(actions, targets):
+        _raw_step(g, a, tgt)
     dt = time.perf_counter() - t0
     g.close()
     return len(actions) / dt
@@ -75,33 +89,19 @@ def _interleaved(path, resolution: str) -> tuple[float, float]:
     """Raw loop and DoomEnv stepped alternately, one step each, on the same path: both
     see the same machine load at every instant (this machine is shared and noisy).
     Returns (raw steps/s, env steps/s)."""
-    import vizdoom
-
     from alp.envs.doom_env import DoomEnv
-    from alp.envs.scenes import resolve_scene
-    from alp.envs.vizdoom_game import make_game
 
     (x, y, h), actions, targets = path
     env = DoomEnv(scenes="freedoom2:MAP01", resolution=resolution, max_steps=10**9)
     env.reset(options={"pose": (x, y, h)})
-    g = make_game(resolve_scene("freedoom2:MAP01"), resolution, depth=True, labels=True, info=False, seed=0)
-    g.new_episode()
-    g.make_action([0, 0], 8)
-    g.send_game_command(f"warp {int(round(x))} {int(round(y))}")
-    g.make_action([0, (g.get_game_variable(vizdoom.GameVariable.ANGLE) - h + 180) % 360 - 180], 1)
+    g = _raw_game((x, y, h), resolution)
     t_env = t_raw = 0.0
     clock = time.perf_counter
     for a, (tx, ty) in zip(actions, targets):
         t0 = clock()
         env.step(a)
         t1 = clock()
-        if a == 0:
-            g.send_game_command(f"warp {tx} {ty}")
-            g.make_action([0, 0], 1)
-        else:
-            g.make_action([0, -30.0 if a == 1 else 30.0], 1)
-        st = g.get_state()
-        _ = (st.screen_buffer, st.depth_buffer, st.labels_buffer, st.labels)
+        _raw_step(g, a, (tx, ty))
         t2 = clock()
         t_env += t1 - t0
         t_raw += t2 - t1
