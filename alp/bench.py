@@ -110,13 +110,13 @@ def _interleaved(path, resolution: str) -> tuple[float, float]:
     return len(actions) / t_raw, len(actions) / t_env
 
 
-def _vec_steps(seconds: float, resolution: str, seed: int, workers: int) -> float:
+def _vec_steps(seconds: float, resolution: str, seed: int, workers: int, spin_us: float = 0.0) -> float:
     from alp.envs import make_vector_env
 
     # Episodes are long so that resets (a level reload) weigh as little as in the
     # single-env path above.
     venv = make_vector_env({"scenes": "freedoom2:MAP01", "resolution": resolution, "max_steps": 10**9}, workers,
-                           seed=seed)
+                           seed=seed, spin_us=spin_us)
     venv.reset()
     rng = np.random.default_rng(seed)
     for _ in range(20):  # warm-up
@@ -136,6 +136,9 @@ def bench_env(args) -> int:
              "DoomEnv (1 process)": lambda r: _env_steps(paths[r], args.resolution)}
     for w in args.workers:
         cases[f"DoomVectorEnv x{w}"] = (lambda w: lambda r: _vec_steps(args.seconds, args.resolution, r, w))(w)
+        if args.spin_us:
+            cases[f"DoomVectorEnv x{w} spin"] = (
+                lambda w: lambda r: _vec_steps(args.seconds, args.resolution, r, w, args.spin_us))(w)
     results: dict[str, list[float]] = {k: [] for k in cases}
     inter: dict[str, list[float]] = {"raw": [], "env": []}
     for r in range(args.repeats):
@@ -170,6 +173,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--repeats", type=int, default=3)
     e.add_argument("--resolution", default="160x120")
     e.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
+    e.add_argument("--spin-us", type=float, default=0.0, help="also time vector envs that busy-poll this long")
     e.set_defaults(func=bench_env)
     from alp.rl.bench import add_bench_args, bench_pretrain
 

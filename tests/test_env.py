@@ -230,3 +230,44 @@ def test_unknown_env_key(env_factory):
         make_env({"resolutoin": "160x120"})
     with pytest.raises(UserError, match="unknown resolution '100x100'"):
         make_env({"resolution": "100x100", "scenes": "freedoom2:MAP01"}, seed=0)
+
+
+@pytest.mark.parametrize("scene", ["freedoom2:MAP01", "freedoom2:MAP21"])
+def test_fast_move_equals_vectorised_reference(scene):
+    """The per-step collision loop agrees with the numpy free-space test sampled along the path."""
+    geo = load_geometry(scene)
+    rng = np.random.default_rng(0)
+    blocked = 0
+    for _ in range(200):
+        x, y, h = geo.sample_pose(rng)
+        nx, ny, b = geo.move(x, y, h, 48.0)
+        blocked += b
+        t = np.arange(4.0, 48.01, 4.0)
+        px, py = x + t * np.cos(np.deg2rad(h)), y + t * np.sin(np.deg2rad(h))
+        secs = geo.sector_at(px, py)
+        z = np.concatenate([[geo.floor_at(x, y)], geo.floors[np.maximum(secs[:-1], 0)]])
+        ok = (secs >= 0) & geo.is_free(px, py, z)
+        first = int(np.argmin(ok)) if not ok.all() else len(t)
+        ref = (x, y) if first == 0 else (px[first - 1], py[first - 1])
+        assert (nx, ny) == pytest.approx(ref, abs=1e-9)
+        assert b == (first < len(t))
+    assert 10 < blocked < 190  # both outcomes were exercised
+
+
+def test_solid_things_block_moves_and_starts():
+    geo = load_geometry("freedoom2:MAP01")
+    barrels = [(x, y) for n, x, y in geo.objects if n == "ExplosiveBarrel"]
+    assert barrels
+    approached = 0
+    for bx, by in barrels:
+        assert not geo.is_free(bx + 20, by)[0]  # inside 16 + 10 of the barrel's centre
+        start = (bx - 80.0, by)
+        if not geo.is_free(*start)[0]:
+            continue
+        x, y, blocked = geo.move(*start, 0.0, 80.0)
+        if x < bx - 40:  # a wall on the way: not this barrel's doing
+            continue
+        # Stopped by the barrel: the boxes may not overlap (16 + 10 units).
+        assert blocked and x <= bx - 26.0 + 1e-9
+        approached += 1
+    assert approached >= 1

@@ -139,18 +139,19 @@ class DoomEnv(gym.Env):
         else:
             raise ValueError(f"invalid action {action!r}; valid: 0 (forward), 1 (left), 2 (right)")
         self._step += 1
-        if self._game.is_player_dead() or self._game.get_state() is None:
+        st = self._game.get_state()
+        if st is None or self._game.is_player_dead():
             # Should not happen with god mode; if it does, end the episode cleanly rather
             # than crash a long run (the last frame is returned again).
             info = {"pose": self._pose.copy(), "scene": self._map, "episode_id": self._episode, "step": self._step,
                     "blocked": blocked, "died": True, **self._last_labels}
             return {"rgb": self._last_rgb}, 0.0, False, True, info
-        obs, info = self._observe(blocked)
+        obs, info = self._observe(blocked, st)
         truncated = self._step >= self.max_steps
         return obs, 0.0, False, truncated, info
 
-    def _observe(self, blocked: bool) -> tuple[dict, dict[str, Any]]:
-        st = self._game.get_state()
+    def _observe(self, blocked: bool, st=None) -> tuple[dict, dict[str, Any]]:
+        st = st if st is not None else self._game.get_state()
         info: dict[str, Any] = {"pose": self._pose.copy(), "scene": self._map, "episode_id": self._episode,
                                 "step": self._step, "blocked": blocked}
         if self.labels:

@@ -31,7 +31,22 @@ import numpy as np
 PLAYER_RADIUS = 16.0
 PLAYER_HEIGHT = 56.0
 MAX_STEP = 24.0
-GEOMETRY_VERSION = 4
+GEOMETRY_VERSION = 5
+
+# Solid decorations block the player like walls (Doom's thing radius, map units): a start
+# or step into one would put the player inside it, and the engine then stands it on top
+# (seen: z 37 units above the floor on MAP21). Candlesticks, corpses, gore marked
+# Nonsolid, and all pickups are not solid. Hanging things count too: conservative.
+SOLID_THING_RADIUS = {
+    "ExplosiveBarrel": 10, "BigTree": 32,
+    **{n: 16 for n in (
+        "BurningBarrel", "Candelabra", "Column", "ShortGreenColumn", "TallGreenColumn", "ShortRedColumn",
+        "TallRedColumn", "SkullColumn", "HeartColumn", "EvilEye", "FloatingSkull", "TorchTree", "BlueTorch",
+        "GreenTorch", "RedTorch", "ShortBlueTorch", "ShortGreenTorch", "ShortRedTorch", "Stalagtite", "TechPillar",
+        "TechLamp", "TechLamp2", "HeadCandles", "HeadOnAStick", "HeadsOnAStick", "LiveStick", "DeadStick",
+        "BloodyTwitch", "HangBNoBrain", "HangNoGuts", "HangTLookingDown", "HangTLookingUp", "HangTNoBrain",
+        "HangTSkull", "Meat2", "Meat3", "Meat4", "Meat5", "BossBrain")},
+}
 
 
 def cache_dir() -> Path:
@@ -113,6 +128,14 @@ class MapGeometry:
             out[i:i + 2048] = np.where(any_in, score.argmin(axis=1), -1)
         return out
 
+    @property
+    def things(self) -> np.ndarray:
+        """[K, 3] solid things at map start: (x, y, radius)."""
+        if getattr(self, "_things", None) is None:
+            t = [(x, y, SOLID_THING_RADIUS[n]) for n, x, y in self.objects if n in SOLID_THING_RADIUS]
+            self._things = np.array(t, dtype=np.float64).reshape(-1, 3)
+        return self._things
+
     def _sector_boxes(self) -> np.ndarray:
         """[S, 4] (x0, y0, x1, y1) of each sector's lines."""
         if getattr(self, "_bb", None) is None:
@@ -167,6 +190,10 @@ class MapGeometry:
         if len(near):
             blocked = (self.box_hits(x, y, near) & self._line_blocks(near, z)).any(axis=1)
             ok &= ~blocked
+        th = self.things
+        if len(th):
+            reach = r + th[None, :, 2]
+            ok &= ~((np.abs(x[:, None] - th[None, :, 0]) < reach) & (np.abs(y[:, None] - th[None, :, 1]) < reach)).any(1)
         return ok
 
     BUCKET = 64.0  # map units per side of the line-lookup buckets
@@ -180,18 +207,23 @@ class MapGeometry:
                 for bx in range(int((min(x1, x2) - r) // B), int((max(x1, x2) + r) // B) + 1):
                     for by in range(int((min(y1, y2) - r) // B), int((max(y1, y2) + r) // B) + 1):
                         bk.setdefault((bx, by), []).append(k)
+            for k, (tx, ty, tr) in enumerate(self.things.tolist()):
+                for bx in range(int((tx - tr - r) // B), int((tx + tr + r) // B) + 1):
+                    for by in range(int((ty - tr - r) // B), int((ty + tr + r) // B) + 1):
+                        bk.setdefault((bx, by), []).append(-1 - k)  # negative: a thing
             self._bk = bk
+            self._things_py = [tuple(t) for t in self.things.tolist()]
             # Per-line tuples for the pure-Python hot loop below.
             self._lines_py = [(x1, y1, x2, y2, int(f), int(b), bool(bl)) for (x1, y1, x2, y2), f, b, bl in
                               zip(self.seg.tolist(), self.front.tolist(), self.back.tolist(), self.blocking.tolist())]
         return self._bk
 
     def move(self, x: float, y: float, heading_deg: float, distance: float, sector: int | None = None,
-             step: float = 2.0) -> tuple[float, float, bool]:
+             step: float = 4.0) -> tuple[float, float, bool]:
         """Slide-free straight move: returns (x', y', blocked).
 
-        Advances in ``step``-unit increments (smaller than the 32-unit box, so no line is
-        jumped over) and stops at the last free position, as the engine stops the player.
+        Advances in ``step``-unit increments (under half the 32-unit box, so the box
+        touches every line the path crosses at some increment) and stops at the last free position, as the engine stops the player.
         ``last_sector`` is set to the sector of the returned position. The floor height used for steps is that of the sector the player is in, updated
         as the path crosses two-sided lines. This runs every forward step, so it is
         plain Python over the few lines in nearby buckets rather than numpy over the map
@@ -210,7 +242,8 @@ class MapGeometry:
         for bx in range(int(min(x, ex) // B), int(max(x, ex) // B) + 1):
             for by in range(int(min(y, ey) // B), int(max(y, ey) // B) + 1):
                 cand.update(bk.get((bx, by), ()))
-        lines = [self._lines_py[k] for k in cand]
+        lines = [self._lines_py[k] for k in cand if k >= 0]
+        things = [self._things_py[-1 - k] for k in cand if k < 0]
         floors, ceils = self.floors, self.ceilings
         r = PLAYER_RADIUS
         n = max(1, int(math.ceil(distance / step)))
@@ -247,6 +280,10 @@ class MapGeometry:
                 top_floor = max(floors[f], floors[b])
                 low_ceil = min(ceils[f], ceils[b])
                 if low_ceil - top_floor < PLAYER_HEIGHT or top_floor - z > MAX_STEP or low_ceil - z < PLAYER_HEIGHT:
+                    blocked = True
+                    break
+            for tx, ty, tr in things:
+                if abs(qx - tx) < r + tr and abs(qy - ty) < r + tr:
                     blocked = True
                     break
             if blocked:
