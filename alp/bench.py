@@ -29,15 +29,15 @@ def _trajectory(steps: int, resolution: str, seed: int) -> tuple[tuple, list[int
     return start, actions, targets
 
 
-def _raw_game(start, resolution: str):
-    """A bare DoomGame on MAP01 with RGB, depth and labels, placed at ``start``."""
+def _raw_game(start, resolution: str, labels: bool = True):
+    """A bare DoomGame on MAP01 with RGB (and depth and labels), placed at ``start``."""
     import vizdoom
 
     from alp.envs.scenes import resolve_scene
     from alp.envs.vizdoom_game import make_game
 
     x, y, h = start
-    g = make_game(resolve_scene("freedoom2:MAP01"), resolution, depth=True, labels=True, info=False, seed=0)
+    g = make_game(resolve_scene("freedoom2:MAP01"), resolution, depth=labels, labels=labels, info=False, seed=0)
     g.new_episode()
     g.make_action([0, 0], 8)
     g.send_game_command(f"warp {int(round(x))} {int(round(y))}")
@@ -57,12 +57,12 @@ def _raw_step(g, a: int, target: tuple[int, int]) -> None:
     _ = (st.screen_buffer, st.depth_buffer, st.labels_buffer, st.labels)
 
 
-def _raw_vizdoom_steps(path, resolution: str) -> float:
+def _raw_vizdoom_steps(path, resolution: str, labels: bool = True) -> float:
     """A bare ViZDoom loop over the same path: same map, resolution and buffers, one tic
     per action. It renders exactly our frames, so the gap to our env is our overhead
     (collision test, labels, depth, API)."""
     start, actions, targets = path
-    g = _raw_game(start, resolution)
+    g = _raw_game(start, resolution, labels)
     t0 = time.perf_counter()
     for a, tgt in zip(actions, targets):
         _raw_step(g, a, tgt)
@@ -71,11 +71,11 @@ def _raw_vizdoom_steps(path, resolution: str) -> float:
     return len(actions) / dt
 
 
-def _env_steps(path, resolution: str) -> float:
+def _env_steps(path, resolution: str, labels: bool = True) -> float:
     from alp.envs.doom_env import DoomEnv
 
     (x, y, h), actions, _ = path
-    env = DoomEnv(scenes="freedoom2:MAP01", resolution=resolution, max_steps=10**9)
+    env = DoomEnv(scenes="freedoom2:MAP01", resolution=resolution, max_steps=10**9, labels=labels)
     env.reset(options={"pose": (x, y, h)})
     t0 = time.perf_counter()
     for a in actions:
@@ -133,7 +133,9 @@ def _vec_steps(seconds: float, resolution: str, seed: int, workers: int, spin_us
 def bench_env(args) -> int:
     paths = [_trajectory(args.steps, args.resolution, r) for r in range(args.repeats)]
     cases = {"raw vizdoom loop": lambda r: _raw_vizdoom_steps(paths[r], args.resolution),
-             "DoomEnv (1 process)": lambda r: _env_steps(paths[r], args.resolution)}
+             "DoomEnv (1 process)": lambda r: _env_steps(paths[r], args.resolution),
+             "raw loop, RGB only": lambda r: _raw_vizdoom_steps(paths[r], args.resolution, labels=False),
+             "DoomEnv labels=False": lambda r: _env_steps(paths[r], args.resolution, labels=False)}
     for w in args.workers:
         cases[f"DoomVectorEnv x{w}"] = (lambda w: lambda r: _vec_steps(args.seconds, args.resolution, r, w))(w)
         if args.spin_us:
@@ -159,6 +161,7 @@ def bench_env(args) -> int:
     print(f"interleaved step by step on the same path: raw {statistics.median(inter['raw']):.0f}, DoomEnv "
           f"{statistics.median(inter['env']):.0f} steps/s; DoomEnv/raw median {statistics.median(ratios):.2f} "
           f"(rounds {', '.join(f'{x:.2f}' for x in ratios)})")
+    print(f"without labels (RGB only, both): DoomEnv/raw {med['DoomEnv labels=False'] / med['raw loop, RGB only']:.2f}")
     print(f"targets: DoomEnv >= 0.90 x raw: separate loops {single / raw:.2f}, interleaved {statistics.median(ratios):.2f}; "
           + (f"2 workers >= 1.6 x DoomEnv: {med['DoomVectorEnv x2'] / single:.2f}" if "DoomVectorEnv x2" in med else ""))
     return 0
