@@ -107,3 +107,21 @@ def test_ddppo_two_ranks_keep_identical_weights(tmp_path):
     init = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)
     assert torch.equal(w0, w1)
     assert init["update"] == 2
+
+
+def test_episode_log_pairs_runs_by_env_and_scene(tmp_path):
+    """episodes.jsonl gets one line per finished episode; with one seed two methods draw the
+    same scenes per env, so their episodes pair up (alp.rl.bench.paired_coverage)."""
+    from alp.rl.bench import coverage_summary, paired_coverage, read_episodes
+
+    over = ("total_frames=256", "env.max_steps=32", "collect.enabled=false", "log.map_every=0")
+    for name in ("random", "rnd_alp"):
+        code, _ = pretrain(_cfg(name, *over), tmp_path / name)
+        assert code == 0
+    eps = read_episodes(tmp_path / "random")
+    assert len(eps) == 8 and {e["env"] for e in eps} == {0, 1}
+    assert all(0.0 < e["coverage"] <= 1.0 and e["length"] >= 32 for e in eps)
+    s = coverage_summary(tmp_path / "random")
+    assert s["episodes"] == 8 and s["frames"] == 256
+    p = paired_coverage(tmp_path / "rnd_alp", tmp_path / "random")
+    assert p["pairs"] == 8 and p["same_scene"] == 8

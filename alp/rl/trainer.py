@@ -10,10 +10,12 @@ the (deterministic) simulator back to the same state.
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import random
 import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -287,6 +289,8 @@ class Pretrainer:
         self.ep_coverage = [0.0] * N
         self.finished: list[dict] = []  # episodes finished since the last log
         self.last_trajectories: list[tuple[str, np.ndarray]] = []
+        self.worker_restarts = 0
+        self.restarted_envs: set[int] = set()
 
     def _start_episodes(self, infos: dict, which: np.ndarray) -> None:
         for i in np.nonzero(which)[0]:
@@ -299,7 +303,14 @@ class Pretrainer:
 
     def _observe_step(self, infos: dict, dones: np.ndarray) -> None:
         final = infos.get("final_info")
+        restarted = infos.get("worker_restarted")
         for i in range(self.num_envs):
+            if restarted is not None and bool(restarted[i]):
+                # a dead ViZDoom worker was replaced (DoomVectorEnv._restart); it is re-seeded,
+                # so from here this env's scenes and starts differ from an uninterrupted run
+                self.worker_restarts += 1
+                self.restarted_envs.add(i)
+                print(f"alp pretrain: env worker {i} was restarted at update {self.update + 1}", file=sys.stderr)
             if dones[i]:
                 if "final_pose" in infos:  # the lead's DoomVectorEnv
                     pose = infos["final_pose"][i]
@@ -310,7 +321,8 @@ class Pretrainer:
                     if self.trackers[i] is not None:
                         self.ep_coverage[i] = self.trackers[i].update(pose)
                 self.finished.append({"coverage": self.ep_coverage[i], "length": len(self.ep_poses[i]),
-                                      "scene": self.ep_scene[i]})
+                                      "scene": self.ep_scene[i], "env": i,
+                                      "after_restart": i in self.restarted_envs})
                 self.last_trajectories.append((self.ep_scene[i], np.stack(self.ep_poses[i])))
                 self.last_trajectories = self.last_trajectories[-4 * self.num_envs:]
             else:
@@ -464,7 +476,12 @@ class Pretrainer:
             metrics["episode/coverage"] = float(np.mean([e["coverage"] for e in self.finished]))
             metrics["episode/length"] = float(np.mean([e["length"] for e in self.finished]))
             metrics["episode/count"] = len(self.finished)
+            if self.log_enabled:  # one line per episode, for per-scene comparisons of runs
+                with open(self.run_dir / "episodes.jsonl", "a") as f:
+                    for e in self.finished:
+                        f.write(json.dumps({**e, "update": self.update, "frames": self.frames}) + "\n")
             self.finished = []
+        metrics["env/worker_restarts"] = self.worker_restarts
         metrics["update"] = self.update
         return metrics
 
