@@ -228,6 +228,11 @@ def test_evaluation_counts_images_and_handles_mixed_sizes():
     r = evaluate_depth(dmodel, ds, CPU, image_size=[32, 48])
     assert r["n_images"] == 3 and math.isfinite(r["rmse"])
 
+    from alp.downstream.detection import drop_empty
+
+    assert drop_empty(ds).indices == [0, 1]  # the image without instances leaves training
+    with pytest.warns(UserWarning, match="only learn background"):
+        assert len(drop_empty(ListDataset([_item(40, 60, 0, with_box=False)]))) == 1
     with pytest.raises(UserError, match="no images"):
         evaluate_detection(model, ListDataset([]), CPU)
     with pytest.raises(UserError, match="no images"):

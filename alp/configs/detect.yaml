@@ -36,6 +36,7 @@ train:
   milestones: [0.67, 0.89]  # step schedule: fractions of max_steps where lr *= gamma
   gamma: 0.1
   hflip: 0.5             # probability of a horizontal flip per image
+  filter_empty: true     # train only on images with an instance (detectron2's default); validation keeps all
   clip_grad: 0.0         # max gradient norm; 0 = off
   amp: true              # mixed precision, CUDA only
   val_fraction: 0.1      # share of the training data held out to pick the checkpoint (0 = keep the last)
@@ -63,7 +64,7 @@ scales:
     model: {arch: resnet18, width: 0.25, fpn_channels: 64, box_head_dim: 256, mask_head_channels: 64,
             min_size: 120, max_size: 160, anchor_sizes: [8, 16, 32, 64, 128],
             rpn_batch_size_per_image: 128, box_batch_size_per_image: 256}
-    train: {batch_size: 4, lr: 0.02, max_steps: 1500, warmup_steps: 100, schedule: cosine, clip_grad: 5.0, val_max_images: 100,
-            val_every: 500, ckpt_every: 250, log_every: 10, workers: 1}
+    train: {batch_size: 4, lr: 0.02, max_steps: 800, warmup_steps: 100, schedule: cosine, clip_grad: 5.0, val_max_images: 100,
+            val_every: 400, ckpt_every: 200, log_every: 10, workers: 1}
     eval: {batch_size: 8, workers: 1}
   paper: {}

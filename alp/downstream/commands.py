@@ -125,15 +125,15 @@ def write_json_atomic(obj, path) -> Path:
 
 
 def evaluate_model(model, data, *, split: str | None = None, device: str = "auto", batch_size: int | None = None,
-                   backend: str | None = None, threads: int = 0, progress: bool = False) -> dict:
+                   backend: str | None = None, threads: int | None = None, progress: bool = False) -> dict:
     """Evaluate a fine-tuned model on a dataset dir; returns the result record written by ``alp evaluate``."""
     from alp.downstream.depth import evaluate_depth
     from alp.downstream.detection import evaluate_detection
     from alp.downstream.engine import code_version, resolve_device, set_threads
 
-    set_threads(threads)
     dev = resolve_device(device)
     task, net, cfg, path = load_trained(model, dev)
+    set_threads(cfg.get("torch_threads", 0) if threads is None else threads)  # default: as the model trained
     ds = open_dataset(data, task)
     ec = cfg["eval"]
     bs = int(batch_size or ec["batch_size"])
@@ -163,6 +163,73 @@ def summary_line(record: dict) -> str:
             f"on {m['n_images']} images ({m['seconds_per_1000_images']:.1f} s/1000 images)")
 
 
+def benchmark_finetune(task: str, cfg: dict, dataset, *, steps: int = 30, warmup: int = 3) -> dict:
+    """Training throughput of :func:`finetune`'s loop vs the bare model step on one fixed batch.
+
+    ``bare``: forward + backward + SGD/AdamW step of the same model on one pre-loaded batch
+    (the first ``batch_size`` images that hold objects), nothing else; ``loop``: ``steps`` steps
+    of the real loop (data loader reading and decoding the files, flips, logging) over those
+    same images, so both see the same content. Images per second, on the config's device and threads.
+    """
+    import tempfile
+    import time
+
+    from alp.downstream.depth import depth_model_from_config, depth_train_loss
+    from alp.downstream.detection import collate, detection_loss, maskrcnn_from_config
+    from alp.downstream.engine import resolve_device, set_threads
+
+    set_threads(cfg.get("torch_threads", 0))
+    dev = resolve_device(str(cfg["device"]))
+    from torch.utils.data import Subset
+
+    bs = int(cfg["train"]["batch_size"])
+    with_objects = [i for i in range(len(dataset)) if len(dataset[i][1]["labels"])][:bs] or list(range(bs))
+    idx = [with_objects[i % len(with_objects)] for i in range(bs)]
+    batch = collate([dataset[i] for i in idx])
+    torch.manual_seed(0)
+    if task == "detect":
+        model = maskrcnn_from_config({**cfg, "init": "scratch"}).to(dev).train()
+        opt = torch.optim.SGD(model.parameters(), lr=1e-4, momentum=0.9)
+        images, targets = batch[0], batch[1]
+        from alp.downstream.detection import prepare_batch
+
+        images, targets = prepare_batch((images, targets), dev)
+
+        def bare_step():
+            loss = sum(model(images, targets).values())
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    else:
+        model = depth_model_from_config({**cfg, "init": "scratch"}).to(dev).train()
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-5)
+
+        def bare_step():
+            loss = depth_train_loss(model, batch, dev, image_size=cfg.get("image_size"), kind=cfg["train"]["loss"],
+                                    flip_prob=0.0)["loss"]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+    for _ in range(warmup):
+        bare_step()
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        bare_step()
+    if dev.type == "cuda":
+        torch.cuda.synchronize()
+    bare = steps * bs / (time.perf_counter() - t0)
+    with tempfile.TemporaryDirectory() as tmp:
+        c = merge(cfg, {"init": "scratch", "train": {"max_steps": steps, "val_fraction": 0, "ckpt_every": 0,
+                                                      "warmup_steps": 0}})
+        res = finetune(task, c, tmp, dataset=Subset(dataset, idx * (steps + 1)), progress=False)
+    return {"task": task, "batch_size": bs, "steps": steps, "bare_images_per_s": bare,
+            "loop_images_per_s": res["images_per_s"], "loop_over_bare": res["images_per_s"] / bare,
+            "device": str(dev), "torch_threads": torch.get_num_threads()}
+
+
 # ----------------------------------------------------------------------------- pictures
 
 
@@ -181,8 +248,11 @@ def show_predictions(model, data, out_png, *, num: int = 4, seed: int = 0, score
     dev = resolve_device(device)
     task, net, cfg, _ = load_trained(model, dev)
     ds = open_dataset(data, task)
-    n = max(1, min(int(num), len(ds)))
-    picks = sorted(np.random.default_rng(seed).choice(len(ds), size=n, replace=False).tolist())
+    pool = list(range(len(ds)))
+    if task == "detect":  # eval sets are mostly empty views: show images that hold objects where there are some
+        pool = [i for i in pool if ds.annotations(i)] or pool
+    n = max(1, min(int(num), len(pool)))
+    picks = sorted(np.random.default_rng(seed).choice(pool, size=n, replace=False).tolist())
     cols = 2 if task == "detect" else 3
     h, w = ds[picks[0]][0].shape[-2:]
     fig = Figure(figsize=(cols * 3.4, n * (3.4 * h / w + 0.4)), dpi=100)
@@ -316,7 +386,7 @@ def add_commands(sub) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--batch-size", type=int)
     p.add_argument("--backend", choices=["pycocotools", "faster_coco_eval"])
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch's default)")
+    p.add_argument("--threads", type=int, help="torch CPU threads (default: the model's torch_threads; 0 = torch's)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_evaluate)
 

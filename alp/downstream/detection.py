@@ -142,15 +142,31 @@ def detection_loss(model: MaskRCNN, batch, device: torch.device, flip_prob: floa
     return {"loss": sum(parts.values()), **parts, "n_images": len(images)}
 
 
-def category_counts(dataset: Dataset) -> Counter:
-    """Instances per category id in ``dataset`` (from its annotations where it has them, else its targets)."""
+def _labels_per_item(dataset: Dataset) -> list[list[int]]:
+    """Category ids of each item of ``dataset``, from its annotations where it has them (no image read)."""
     base, indices = dataset, list(range(len(dataset)))
     while isinstance(base, Subset):  # map subset indices down to the base dataset's
         indices = [base.indices[i] for i in indices]
         base = base.dataset
     if hasattr(base, "annotations"):
-        return Counter(a["category_id"] for i in indices for a in base.annotations(i))
-    return Counter(int(c) for i in indices for c in base[i][1]["labels"].tolist())
+        return [[a["category_id"] for a in base.annotations(i)] for i in indices]
+    return [base[i][1]["labels"].tolist() for i in indices]
+
+
+def category_counts(dataset: Dataset) -> Counter:
+    """Instances per category id in ``dataset``."""
+    return Counter(int(c) for labels in _labels_per_item(dataset) for c in labels)
+
+
+def drop_empty(dataset: Dataset) -> Dataset:
+    """The items of ``dataset`` with at least one instance (detectron2's FILTER_EMPTY_ANNOTATIONS);
+    all of them, with a warning, when none has one."""
+    keep = [i for i, labels in enumerate(_labels_per_item(dataset)) if labels]
+    if not keep:
+        warnings.warn("no training image holds a labelled instance: the detector can only learn background",
+                      stacklevel=2)
+        return dataset
+    return Subset(dataset, keep)
 
 
 def warn_missing_categories(dataset: Dataset, what: str = "training data") -> list[str]:
@@ -235,6 +251,7 @@ def finetune_detection(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = F
 
     The checkpoint kept as ``model.pt`` is the one with the best box AP50 on a slice
     (``train.val_fraction``) held out of ``dataset``; the evaluation splits are never seen.
+    With ``train.filter_empty`` the images without instances are left out of training.
     """
     from alp.downstream.engine import build_scheduler, fit, infinite_loader, resolve_device, split_train_val
 
@@ -243,6 +260,8 @@ def finetune_detection(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = F
     torch.manual_seed(int(tc["seed"]))
     train, val = split_train_val(dataset, float(tc["val_fraction"]), int(tc["seed"]), tc.get("val_max_images"))
     warn_missing_categories(train)
+    if tc["filter_empty"]:
+        train = drop_empty(train)  # the validation slice keeps its empty images, as the eval sets do
     model = maskrcnn_from_config(cfg, load_init=not resume)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.SGD(params, lr=float(tc["lr"]), momentum=float(tc["momentum"]),

@@ -283,6 +283,7 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
     use_amp = bool(amp) and device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     step, epoch, best = 0, 0, {"score": -math.inf, "step": None, "metrics": None}
+    model.to(device)  # before loading optimizer state, which follows its parameters' device
     if resume:
         ck = torch_load(ckpt_path, "checkpoint to resume")
         model.load_state_dict(ck["model"])
@@ -292,7 +293,6 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
         step, epoch, best = int(ck["step"]), int(ck["epoch"]) + 1, ck["best"]
         if step >= max_steps:
             warnings.warn(f"checkpoint is at step {step} >= max_steps {max_steps}; nothing to train")
-    model.to(device)
 
     def save_checkpoint():
         atomic_torch_save({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
