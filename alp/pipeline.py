@@ -57,7 +57,7 @@ def _smoke(args) -> int:
             png = ft / "predictions.png"
             _run(["show-predictions", str(ft), str(evals["test"]), "--out", str(png)])
             pictures.append(png)
-        pictures += sorted(run.glob("figures/*.png"))[-2:]
+        pictures += sorted(run.glob("maps/*.png"))[-1:]
         _print_table(results)
     else:
         print("\nStage 1/2 modules are not installed in this build: only the evaluation sets were made.")
