@@ -213,6 +213,8 @@ class MapGeometry:
                         bk.setdefault((bx, by), []).append(-1 - k)  # negative: a thing
             self._bk = bk
             self._things_py = [tuple(t) for t in self.things.tolist()]
+            # Python floats: numpy scalars are several times slower in the loop below.
+            self._floors_py, self._ceils_py = self.floors.tolist(), self.ceilings.tolist()
             # Per-line tuples for the pure-Python hot loop below.
             self._lines_py = [(x1, y1, x2, y2, int(f), int(b), bool(bl)) for (x1, y1, x2, y2), f, b, bl in
                               zip(self.seg.tolist(), self.front.tolist(), self.back.tolist(), self.blocking.tolist())]
@@ -242,10 +244,15 @@ class MapGeometry:
         for bx in range(int(min(x, ex) // B), int(max(x, ex) // B) + 1):
             for by in range(int(min(y, ey) // B), int(max(y, ey) // B) + 1):
                 cand.update(bk.get((bx, by), ()))
-        lines = [self._lines_py[k] for k in cand if k >= 0]
-        things = [self._things_py[-1 - k] for k in cand if k < 0]
-        floors, ceils = self.floors, self.ceilings
         r = PLAYER_RADIUS
+        # Only what the swept box can touch; in open space this leaves nothing to test.
+        sx0, sx1 = min(x, ex) - r, max(x, ex) + r
+        sy0, sy1 = min(y, ey) - r, max(y, ey) + r
+        lines = [ln for ln in (self._lines_py[k] for k in cand if k >= 0)
+                 if min(ln[0], ln[2]) < sx1 and max(ln[0], ln[2]) > sx0 and min(ln[1], ln[3]) < sy1
+                 and max(ln[1], ln[3]) > sy0]
+        things = [self._things_py[-1 - k] for k in cand if k < 0]
+        floors, ceils = self._floors_py, self._ceils_py
         n = max(1, int(math.ceil(distance / step)))
         px, py, sec = x, y, sector
         for i in range(1, n + 1):
