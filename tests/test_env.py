@@ -271,3 +271,21 @@ def test_solid_things_block_moves_and_starts():
         assert blocked and x <= bx - 26.0 + 1e-9
         approached += 1
     assert approached >= 1
+
+
+def test_step_info_decodes_labels_on_demand(env_factory):
+    import pickle
+
+    from alp.envs.labels import depth_metres, instance_labels
+
+    env = env_factory(scenes="freedoom2:MAP07")
+    env.reset(seed=5)
+    _, _, _, _, info = env.step(1)
+    st = env._game.get_state()  # the same frame: nothing moved since
+    assert "depth" in info and set(info) >= {"depth", "instances", "objects", "pose"}
+    np.testing.assert_array_equal(info["depth"], depth_metres(st.depth_buffer, st.labels_buffer))
+    inst, objs = instance_labels(st.labels_buffer, st.labels)
+    np.testing.assert_array_equal(info["instances"], inst)
+    assert info["objects"] == objs
+    plain = pickle.loads(pickle.dumps(info))
+    assert type(plain) is dict and set(plain) == set(info)

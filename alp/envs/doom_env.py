@@ -14,7 +14,7 @@ nearest unit (at most 0.71 units, about 2 cm, from ``info["pose"]``).
 Observation: ``{"rgb": uint8 [H, W, 3]}`` only. ``info`` holds what is for labels and
 metrics and never for the policy: ``pose`` (x, y map units; heading degrees, 0 = +x,
 counter-clockwise), ``scene``, ``episode_id``, ``step``, ``blocked``; and with
-``labels`` on: ``depth`` float32 [H, W] metres (0 = invalid), ``instances`` int32
+``labels`` on (decoded on first access, see ``StepInfo``): ``depth`` float32 [H, W] metres (0 = invalid), ``instances`` int32
 [H, W] (0 background, object_id + 1), ``objects`` (list of dicts, see ``labels.py``).
 """
 from __future__ import annotations
@@ -34,6 +34,61 @@ FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
 ACTION_NAMES = ("forward", "left", "right")
 # ViZDoom freezes the player for the first tics of an episode (vizdoom-notes: ~7).
 FREEZE_TICS = 8
+
+
+class StepInfo(dict):
+    """``info`` whose label entries (``depth``, ``instances``, ``objects``) are decoded from
+    this step's buffers on first use, so a caller that does not read them (a policy
+    rollout between collection events) does not pay for them. Otherwise a plain dict:
+    ``in``, ``get``, iteration and copying see the label keys too."""
+
+    LAZY = ("depth", "instances", "objects")
+
+    def __init__(self, base: dict, decode):
+        super().__init__(base)
+        self._decode = decode
+
+    def _fill(self) -> None:
+        if self._decode is not None:
+            decode, self._decode = self._decode, None
+            dict.update(self, decode())
+
+    def __missing__(self, key):
+        if key in self.LAZY and self._decode is not None:
+            self._fill()
+            return dict.__getitem__(self, key)
+        raise KeyError(key)
+
+    def __contains__(self, key) -> bool:
+        return dict.__contains__(self, key) or (self._decode is not None and key in self.LAZY)
+
+    def get(self, key, default=None):
+        return self[key] if key in self else default
+
+    def _filled(name):  # noqa: N805 - builds methods that decode first
+        def method(self, *a, **k):
+            self._fill()
+            return getattr(dict, name)(self, *a, **k)
+        return method
+
+    keys = _filled("keys")
+    values = _filled("values")
+    items = _filled("items")
+    __iter__ = _filled("__iter__")
+    __len__ = _filled("__len__")
+    __repr__ = _filled("__repr__")
+    __eq__ = _filled("__eq__")
+    pop = _filled("pop")
+    setdefault = _filled("setdefault")
+
+    del _filled
+
+    def copy(self) -> dict:
+        self._fill()
+        return dict(dict.items(self))
+
+    def __reduce__(self):  # pickles (to a vector-env parent) as a plain, decoded dict
+        return (dict, (self.copy(),))
 
 
 class DoomEnv(gym.Env):
@@ -144,7 +199,9 @@ class DoomEnv(gym.Env):
             # Should not happen with god mode; if it does, end the episode cleanly rather
             # than crash a long run (the last frame is returned again).
             info = {"pose": self._pose.copy(), "scene": self._map, "episode_id": self._episode, "step": self._step,
-                    "blocked": blocked, "died": True, **self._last_labels}
+                    "blocked": blocked, "died": True}
+            if self.labels:
+                info.update({k: self._last_labels[k] for k in StepInfo.LAZY})
             return {"rgb": self._last_rgb}, 0.0, False, True, info
         obs, info = self._observe(blocked, st)
         truncated = self._step >= self.max_steps
@@ -154,12 +211,17 @@ class DoomEnv(gym.Env):
         st = st if st is not None else self._game.get_state()
         info: dict[str, Any] = {"pose": self._pose.copy(), "scene": self._map, "episode_id": self._episode,
                                 "step": self._step, "blocked": blocked}
-        if self.labels:
-            info["depth"] = depth_metres(st.depth_buffer, st.labels_buffer)
-            info["instances"], info["objects"] = instance_labels(st.labels_buffer, st.labels, self.min_box_side,
-                                                                 self.min_fill)
         self._last_rgb = st.screen_buffer
-        self._last_labels = {k: info[k] for k in ("depth", "instances", "objects") if k in info}
+        if self.labels:
+            depth_buf, labels_buf, labels = st.depth_buffer, st.labels_buffer, st.labels
+            side, fill = self.min_box_side, self.min_fill
+
+            def decode() -> dict:
+                instances, objects = instance_labels(labels_buf, labels, side, fill)
+                return {"depth": depth_metres(depth_buf, labels_buf), "instances": instances, "objects": objects}
+
+            info = StepInfo(info, decode)
+            self._last_labels = info
         return {"rgb": st.screen_buffer}, info
 
     def render(self):
