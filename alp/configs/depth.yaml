@@ -56,7 +56,7 @@ scales:
   cpu:
     torch_threads: 1
     image_size: [120, 160]
-    model: {arch: resnet18, width: 0.25, decoder_channels: 64}
+    model: {arch: resnet18, width: 0.125, decoder_channels: 64}
     train: {batch_size: 8, lr: 1.0e-3, max_steps: 1500, warmup_steps: 50, val_max_images: 100, val_every: 500,
             ckpt_every: 250, log_every: 10, workers: 1}
     eval: {batch_size: 16, workers: 1}

@@ -61,7 +61,7 @@ scales:
     eval: {batch_size: 4, workers: 0}
   cpu:
     torch_threads: 1
-    model: {arch: resnet18, width: 0.25, fpn_channels: 64, box_head_dim: 256, mask_head_channels: 64,
+    model: {arch: resnet18, width: 0.125, fpn_channels: 64, box_head_dim: 256, mask_head_channels: 64,
             min_size: 120, max_size: 160, anchor_sizes: [8, 16, 32, 64, 128],
             rpn_batch_size_per_image: 128, box_batch_size_per_image: 256}
     train: {batch_size: 4, lr: 0.02, max_steps: 800, warmup_steps: 100, schedule: cosine, clip_grad: 5.0, val_max_images: 100,
