@@ -329,12 +329,13 @@ def _cmd_finetune(args) -> int:
     print(f"alp finetune {task}: run dir {run_dir}", file=sys.stderr)
     res = finetune(task, cfg, run_dir, resume=args.resume, progress=not args.no_progress)
     best = res["best"]
-    score = "" if best.get("step") is None else f"; picked step {best['step']} (validation {best['metrics']})"
-    if task == "detect" and best.get("metrics"):
-        score = f"; picked step {best['step']}: validation box AP50 {best['metrics']['box_ap50']}"
-    elif task == "depth" and best.get("metrics"):
-        score = f"; picked step {best['step']}: validation RMSE {best['metrics']['rmse']:.3f} m"
-    print(f"trained {res['step']} steps in {res['seconds']:.0f} s ({res['images_per_s']:.1f} images/s){score}; "
+    picked = ""
+    if best.get("metrics"):
+        m = best["metrics"]
+        val = (f"box AP50 {m['box_ap50']:.1f}" if m.get("box_ap50") is not None else "box AP50 absent") \
+            if task == "detect" else f"RMSE {m['rmse']:.3f} m"
+        picked = f"; picked step {best['step']} (validation {val})"
+    print(f"trained {res['step']} steps in {res['seconds']:.0f} s ({res['images_per_s']:.1f} images/s){picked}; "
           f"model: {run_dir / 'model.pt'}")
     return 0
 

@@ -228,7 +228,7 @@ def evaluate_detection(model: MaskRCNN, dataset: Dataset, device: torch.device, 
     absent = absent_categories(box)
     if absent:
         warnings.warn(f"no ground-truth instances of {', '.join(absent)} in the evaluated images: "
-                      "their AP50 is reported as absent (null)", stacklevel=2)
+                      "their AP50 is reported as absent (null)", stacklevel=3)  # 3: past inference_mode's wrapper
     seconds = time.perf_counter() - t0
     return {
         "n_images": len(ids),
