@@ -71,7 +71,7 @@ def _raw_vizdoom_steps(path, resolution: str, labels: bool = True) -> float:
     return len(actions) / dt
 
 
-def _env_steps(path, resolution: str, labels: bool = True) -> float:
+def _env_steps(path, resolution: str, labels: bool = True, read_labels: bool = False) -> float:
     from alp.envs.doom_env import DoomEnv
 
     (x, y, h), actions, _ = path
@@ -79,7 +79,9 @@ def _env_steps(path, resolution: str, labels: bool = True) -> float:
     env.reset(options={"pose": (x, y, h)})
     t0 = time.perf_counter()
     for a in actions:
-        env.step(a)
+        info = env.step(a)[4]
+        if read_labels:  # decode depth, masks and boxes (otherwise done only on access)
+            info["depth"]
     dt = time.perf_counter() - t0
     env.close()
     return len(actions) / dt
@@ -110,13 +112,13 @@ def _interleaved(path, resolution: str) -> tuple[float, float]:
     return len(actions) / t_raw, len(actions) / t_env
 
 
-def _vec_steps(seconds: float, resolution: str, seed: int, workers: int, spin_us: float = 0.0) -> float:
+def _vec_steps(seconds: float, resolution: str, seed: int, workers: int) -> float:
     from alp.envs import make_vector_env
 
     # Episodes are long so that resets (a level reload) weigh as little as in the
     # single-env path above.
     venv = make_vector_env({"scenes": "freedoom2:MAP01", "resolution": resolution, "max_steps": 10**9}, workers,
-                           seed=seed, spin_us=spin_us)
+                           seed=seed)
     venv.reset()
     rng = np.random.default_rng(seed)
     for _ in range(20):  # warm-up
@@ -134,13 +136,11 @@ def bench_env(args) -> int:
     paths = [_trajectory(args.steps, args.resolution, r) for r in range(args.repeats)]
     cases = {"raw vizdoom loop": lambda r: _raw_vizdoom_steps(paths[r], args.resolution),
              "DoomEnv (1 process)": lambda r: _env_steps(paths[r], args.resolution),
+             "DoomEnv, labels read": lambda r: _env_steps(paths[r], args.resolution, read_labels=True),
              "raw loop, RGB only": lambda r: _raw_vizdoom_steps(paths[r], args.resolution, labels=False),
              "DoomEnv labels=False": lambda r: _env_steps(paths[r], args.resolution, labels=False)}
     for w in args.workers:
         cases[f"DoomVectorEnv x{w}"] = (lambda w: lambda r: _vec_steps(args.seconds, args.resolution, r, w))(w)
-        if args.spin_us:
-            cases[f"DoomVectorEnv x{w} spin"] = (
-                lambda w: lambda r: _vec_steps(args.seconds, args.resolution, r, w, args.spin_us))(w)
     results: dict[str, list[float]] = {k: [] for k in cases}
     inter: dict[str, list[float]] = {"raw": [], "env": []}
     for r in range(args.repeats):
@@ -167,6 +167,26 @@ def bench_env(args) -> int:
     return 0
 
 
+def bench_finetune(args) -> int:
+    """Training images/s of ``alp finetune``'s loop vs the bare torchvision step on one batch."""
+    import statistics as st
+
+    from alp.config import load_config
+    from alp.data.coco import load_dataset
+    from alp.downstream.commands import benchmark_finetune
+
+    ds = load_dataset(args.data)
+    print(f"alp bench finetune: data {args.data} ({len(ds)} images), scale {args.scale}, median of {args.repeats}")
+    print(f"{'task':<8}{'bare img/s':>12}{'loop img/s':>12}{'loop/bare':>11}")
+    for task in args.tasks:
+        cfg = load_config(task, args.scale, args.overrides)
+        rows = [benchmark_finetune(task, cfg, ds, steps=args.steps) for _ in range(args.repeats)]
+        bare = st.median(r["bare_images_per_s"] for r in rows)
+        loop = st.median(r["loop_images_per_s"] for r in rows)
+        print(f"{task:<8}{bare:>12.2f}{loop:>12.2f}{st.median(r['loop_over_bare'] for r in rows):>11.2f}")
+    return 0
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="throughput benchmarks (env, pretrain)")
     bsub = p.add_subparsers(dest="what", metavar="WHAT")
@@ -176,11 +196,18 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--repeats", type=int, default=3)
     e.add_argument("--resolution", default="160x120")
     e.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
-    e.add_argument("--spin-us", type=float, default=0.0, help="also time vector envs that busy-poll this long")
     e.set_defaults(func=bench_env)
     from alp.rl.bench import add_bench_args, bench_pretrain
 
     t = bsub.add_parser("pretrain", help="agent steps/s of the training loop with time shares (random, rnd, rnd_alp, ppo_sf)")
     add_bench_args(t)
     t.set_defaults(func=bench_pretrain)
+    f = bsub.add_parser("finetune", help="fine-tuning images/s: our loop vs the bare torchvision step")
+    f.add_argument("--data", required=True, help="a labelled dataset dir")
+    f.add_argument("--tasks", nargs="+", default=["detect", "depth"], choices=["detect", "depth"])
+    f.add_argument("--scale", default="cpu", choices=["smoke", "cpu", "paper"])
+    f.add_argument("--steps", type=int, default=20)
+    f.add_argument("--repeats", type=int, default=3)
+    f.add_argument("overrides", nargs="*", metavar="key=value")
+    f.set_defaults(func=bench_finetune)
     p.set_defaults(func=lambda args: p.print_help())

@@ -43,13 +43,16 @@ def _smoke(args) -> int:
     results = {}
     if importlib.util.find_spec("alp.rl.commands") and importlib.util.find_spec("alp.downstream.commands"):
         run = out / "pretrain" / args.method
-        _run(["pretrain", "--config", args.method, "--scale", scale, "--out", str(run)] +
-             (["--resume"] if (run / "checkpoints").exists() else []))
+        # A rerun into the same --out picks up where the last one stopped.
+        if not (run / "repr.pt").exists():
+            _run(["pretrain", "--config", args.method, "--scale", scale, "--out", str(run)] +
+                 (["--resume"] if (run / "checkpoint.pt").exists() else []))
         repr_pt, data = run / "repr.pt", run / "dataset"
         for task in ("detect", "depth"):
             ft = out / "finetune" / task
-            _run(["finetune", task, "--data", str(data), "--init", str(repr_pt), "--out", str(ft), "--scale", scale]
-                 + (["--resume"] if (ft / "checkpoints").exists() else []))
+            if not (ft / "model.pt").exists():
+                _run(["finetune", task, "--data", str(data), "--init", str(repr_pt), "--out", str(ft), "--scale",
+                      scale] + (["--resume"] if (ft / "checkpoints" / "last.pt").exists() else []))
             for split in ("train", "test"):
                 res = ft / f"eval_{split}.json"
                 _run(["evaluate", str(ft), "--split", split, "--data", str(evals[split]), "--out", str(res)])

@@ -35,19 +35,6 @@ def _views(shared: dict, shapes: dict, i: int | None = None) -> dict[str, np.nda
     return out
 
 
-def _spin_poll(pipe, seconds: float) -> bool:
-    """Busy-poll ``pipe`` for up to ``seconds``; True once it has data.
-
-    On a VM a blocking wake-up can cost ~100 us, several times our per-step work, and
-    each vector step needs two (parent -> worker -> parent); a short spin can hide it.
-    """
-    end = time.perf_counter() + seconds
-    while time.perf_counter() < end:
-        if pipe.poll(0):
-            return True
-    return False
-
-
 def _child_pids(pid: int) -> list[int]:
     """Child processes of ``pid`` (Linux /proc; empty elsewhere). ViZDoom runs its engine
     as a child process, which outlives a worker that is killed."""
@@ -62,7 +49,7 @@ def _child_pids(pid: int) -> list[int]:
     return out
 
 
-def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: dict, spin_s: float = 0.0) -> None:
+def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: dict) -> None:
     import signal
 
     # Ctrl-C in a terminal reaches the whole process group: let the parent decide
@@ -89,8 +76,6 @@ def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: di
 
         first = True
         while True:
-            if spin_s:
-                _spin_poll(pipe, spin_s)
             cmd, arg = pipe.recv()
             if cmd == "reset":
                 obs, info = env.reset(seed=seed if first else None, options=arg)
@@ -127,8 +112,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
-    def __init__(self, env_cfg: dict, num_envs: int, seed: int = 0, context: str = "spawn", timeout: float = 120.0,
-                 spin_us: float = 0.0):
+    def __init__(self, env_cfg: dict, num_envs: int, seed: int = 0, context: str = "spawn", timeout: float = 120.0):
         probe = make_env(env_cfg)  # validates the config here, with a clear error, and gives spaces
         self.single_observation_space = probe.observation_space
         self.single_action_space = probe.action_space
@@ -138,7 +122,6 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.spaces.MultiDiscrete([3] * self.num_envs)
         self.env_cfg, self.seed, self.timeout = dict(env_cfg), int(seed), timeout
-        self.spin_s = float(spin_us) * 1e-6
         self._ctx = mp.get_context(context)
         h, w, _ = self.single_observation_space["rgb"].shape
         self._shapes = {"rgb": (self.num_envs, h, w, 3)}
@@ -159,7 +142,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
     def _start(self, i: int) -> None:
         parent, child = self._ctx.Pipe()
         seed = self.seed + i + 100003 * int(self.restarts[i])
-        p = self._ctx.Process(target=_worker, args=(i, self.env_cfg, seed, child, self._shared, self._shapes, self.spin_s),
+        p = self._ctx.Process(target=_worker, args=(i, self.env_cfg, seed, child, self._shared, self._shapes),
                               daemon=True, name=f"alp-doom-{i}")
         p.start()
         child.close()
@@ -171,8 +154,6 @@ class DoomVectorEnv(gym.vector.VectorEnv):
             # Poll in slices and check the process: a killed worker's pipe does not
             # reach EOF while its ViZDoom engine (which inherited the pipe) lives on.
             deadline = time.monotonic() + self.timeout
-            if self.spin_s:
-                _spin_poll(pipe, self.spin_s)
             while not pipe.poll(0.05):
                 if not self._procs[i].is_alive() or time.monotonic() > deadline:
                     return "dead", None
