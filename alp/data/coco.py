@@ -429,6 +429,17 @@ class CocoWriter:
 
 # ----------------------------------------------------------------------------- reader
 
+def _read_json_object(path: Path, expected: str = "") -> dict:
+    """A JSON object from ``path``, or a one-line UserError naming the file."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UserError(f"{path} is not valid JSON: {_one_line(e)}") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{path} must hold a JSON object{expected}")
+    return data
+
+
 def _journal_count(path: Path) -> int:
     """Images recorded in a journal (complete, parsable image lines)."""
     try:
@@ -488,12 +499,7 @@ class CocoDataset(torch.utils.data.Dataset):
         ann_path = root / ANNOTATIONS
         if not ann_path.exists():
             raise UserError(f"dataset {root} has no {ANNOTATIONS} ({ann_path}); is it a dataset dir?")
-        try:
-            data = json.loads(ann_path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise UserError(f"{ann_path} is not valid JSON: {_one_line(e)}") from None
-        if not isinstance(data, dict):
-            raise UserError(f"{ann_path} must hold a JSON object with images/annotations/categories")
+        data = _read_json_object(ann_path, " with images/annotations/categories")
         missing = [k for k in ("images", "annotations", "categories") if not isinstance(data.get(k), list)]
         if missing:
             raise UserError(f"{ann_path} lacks the list(s) {', '.join(missing)}")
@@ -544,12 +550,7 @@ class CocoDataset(torch.utils.data.Dataset):
         p = self.root / STATUS
         if not p.exists():
             return None  # a plain COCO dir from another tool: nothing says it is partial
-        try:
-            status = json.loads(p.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise UserError(f"{p} is not valid JSON: {_one_line(e)}") from None
-        if not isinstance(status, dict):
-            raise UserError(f"{p} must hold a JSON object")
+        status = _read_json_object(p)
         if not status.get("complete", False):
             journal = self.root / JOURNAL
             n = _journal_count(journal) if journal.exists() else status.get("images", 0)
