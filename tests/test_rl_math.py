@@ -109,3 +109,17 @@ def test_lstm_state_is_reset_at_episode_starts():
         o, st = ac.core(feats[t:t + 1, :1], prev[t:t + 1, :1], st, torch.ones(1, 1))
         step_out.append(o)
     assert torch.allclose(out[:, :1], torch.cat(step_out), atol=1e-6)
+
+
+def test_reward_normalizer_modes_known_answers():
+    import torch
+
+    from alp.rl.intrinsic import RewardNormalizer
+
+    r = torch.tensor([[1.0], [2.0], [3.0], [4.0]])  # [T, N=1]
+    by_rewards = RewardNormalizer(1, mode="rewards")(r)
+    assert torch.allclose(by_rewards, r / r.std(unbiased=False), rtol=1e-3)
+    # returns mode: discounted sums 1, 2.99*, ... with gamma 0.5 -> 1, 2.5, 4.25, 6.125
+    rets = torch.tensor([1.0, 2.5, 4.25, 6.125])
+    by_returns = RewardNormalizer(1, gamma=0.5, mode="returns")(r)
+    assert torch.allclose(by_returns, r / rets.std(unbiased=False), rtol=1e-3)

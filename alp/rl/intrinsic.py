@@ -42,20 +42,32 @@ class RunningMeanStd:
 
 
 class RewardNormalizer:
-    """Divide rewards by the running std of the discounted sum of past rewards (RND, Burda et al.)."""
+    """Divide rewards by a running standard deviation.
 
-    def __init__(self, num_envs: int, gamma: float = 0.99):
-        self.gamma = gamma
+    ``mode="returns"``: of the discounted sum of past rewards (RND, Burda et al.; CleanRL).
+    ``mode="rewards"``: of the past rewards themselves (the paper's wording, appendix A).
+    With returns, the running variance keeps the early ramp of the discounted sum, so as
+    the novelty falls the normalised rewards shrink towards the entropy bonus's scale
+    (seen at cpu scale: 0.024 -> 0.002 per step while entropy stayed at ln 3).
+    """
+
+    def __init__(self, num_envs: int, gamma: float = 0.99, mode: str = "returns"):
+        if mode not in ("returns", "rewards"):
+            raise ValueError(f"unknown reward normalisation {mode!r}; valid: returns, rewards")
+        self.gamma, self.mode = gamma, mode
         self.discounted = torch.zeros(num_envs, dtype=torch.float64)
         self.rms = RunningMeanStd()
 
     def __call__(self, rewards: torch.Tensor) -> torch.Tensor:
         """``[T, N]`` raw rewards -> normalised ``[T, N]`` (the filter runs across episodes)."""
-        rets = []
-        for r in rewards.double():
-            self.discounted = self.discounted * self.gamma + r
-            rets.append(self.discounted.clone())
-        self.rms.update(torch.stack(rets))
+        if self.mode == "rewards":
+            self.rms.update(rewards.double())
+        else:
+            rets = []
+            for r in rewards.double():
+                self.discounted = self.discounted * self.gamma + r
+                rets.append(self.discounted.clone())
+            self.rms.update(torch.stack(rets))
         return (rewards / (self.rms.var ** 0.5 + 1e-8)).to(rewards.dtype)
 
     def state_dict(self) -> dict:

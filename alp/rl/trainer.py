@@ -240,7 +240,9 @@ class Pretrainer:
                 r = cfg["reward"]
                 self.reward_trainer = RewardTrainer(self.nets.reward_model, r["lr"], r["epochs"],
                                                     r["num_minibatches"], None, grad_hook)
-        self.normalizer = RewardNormalizer(self.num_envs, cfg["ppo"]["gamma"])
+        norm = cfg["ppo"]["normalize_rewards"]
+        self.normalizer = RewardNormalizer(self.num_envs, cfg["ppo"]["gamma"],
+                                           mode=norm if isinstance(norm, str) else "returns")
 
         self.env_seed = seed + 100003 * self.rank
         self.envs = make_envs(cfg["env"], self.num_envs, self.env_seed)
