@@ -115,9 +115,11 @@ class Backbone(nn.Module):
 
 
 def build_backbone(arch: str = "resnet18", width: float = 1.0, norm: str = "bn", input_pool: bool = True) -> nn.Module:
-    """Constructor used by every stage; ``arch`` in resnet18/34/50 or ``vit_b_16``."""
+    """Constructor used by every stage; ``arch`` in resnet18/34/50, ``vit_b_16`` or ``sf_conv``."""
     if arch.startswith("vit"):
         return ViTBackbone(arch)
+    if arch == "sf_conv":
+        return ConvEncoder()
     return Backbone(arch, width, norm, input_pool)
 
 
@@ -156,3 +158,33 @@ class ViTBackbone(nn.Module):
 
     def export_state_dict(self) -> dict[str, torch.Tensor]:
         return {k: v.detach().cpu().clone() for k, v in self.vit.state_dict().items()}
+
+
+class ConvEncoder(nn.Module):
+    """Sample Factory's ViZDoom encoder shape, for throughput comparisons (``ppo_sf``).
+
+    Input resized to 128x72 (W x H), then conv 8x8/4 (32), 4x4/2 (64), 3x3/2 (128), ELU,
+    and a 512-unit linear layer: about 1.3M parameters. Not a dense backbone: it has no
+    feature maps for Mask R-CNN.
+    """
+
+    def __init__(self, size: tuple[int, int] = (72, 128), features_dim: int = 512):
+        super().__init__()
+        self.size = size
+        self.conv = nn.Sequential(nn.Conv2d(3, 32, 8, 4), nn.ELU(), nn.Conv2d(32, 64, 4, 2), nn.ELU(),
+                                  nn.Conv2d(64, 128, 3, 2), nn.ELU())
+        with torch.no_grad():
+            n = self.conv(torch.zeros(1, 3, *size)).numel()
+        self.fc = nn.Sequential(nn.Linear(n, features_dim), nn.ELU())
+        self.features_dim = features_dim
+        self.stage_channels = [128]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """[B, 3, H, W] uint8 or float in [0, 1] -> [B, 512]."""
+        if x.dtype == torch.uint8:
+            x = x.float() / 255.0
+        x = nn.functional.interpolate(x, size=self.size, mode="bilinear", align_corners=False)
+        return self.fc(self.conv(x - 0.5).flatten(1))
+
+    def export_state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().cpu().clone() for k, v in self.state_dict().items()}
