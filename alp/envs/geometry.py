@@ -100,32 +100,42 @@ class MapGeometry:
         px = np.atleast_1d(np.asarray(x, dtype=np.float64))
         py = np.atleast_1d(np.asarray(y, dtype=np.float64))
         sl = self.sec_lines
-        # Only lines spanning the points' y-range and reaching right of them can be crossed
-        # by the +x ray of the parity test.
-        keep = (np.minimum(sl[:, 2], sl[:, 4]) <= py.max()) & (np.maximum(sl[:, 2], sl[:, 4]) >= py.min()) & \
-               (np.maximum(sl[:, 1], sl[:, 3]) >= px.min())
-        s, x1, y1, x2, y2 = sl[keep].T
+        ylo, yhi = np.minimum(sl[:, 2], sl[:, 4]), np.maximum(sl[:, 2], sl[:, 4])
+        xhi = np.maximum(sl[:, 1], sl[:, 3])
         out = np.full(px.shape, -1, dtype=np.int64)
         for i in range(0, len(px), 2048):  # chunks keep the [N, M] temporaries small
-            qx, qy = px[i:i + 2048, None], py[i:i + 2048, None]
+            cx, cy = px[i:i + 2048], py[i:i + 2048]
+            # Per chunk, only lines spanning its y-range and reaching right of it can be
+            # crossed by the +x ray of the parity test (a thin strip of a grid meets few).
+            keep = (ylo <= cy.max()) & (yhi >= cy.min()) & (xhi >= cx.min())
+            s, x1, y1, x2, y2 = sl[keep].T
+            qx, qy = cx[:, None], cy[:, None]
             crosses = (y1 > qy) != (y2 > qy)
             with np.errstate(divide="ignore", invalid="ignore"):
                 xint = x1 + (qy - y1) * (x2 - x1) / (y2 - y1)
             hit = crosses & (qx < xint)  # [n, M]
-            counts = np.zeros((hit.shape[0], len(self.floors)), dtype=np.int64)
             rows, cols = np.nonzero(hit)
-            np.add.at(counts, (rows, s[cols].astype(np.int64)), 1)
+            n_s = len(self.floors)
+            # Sparse (point, sector) crossing counts; odd = inside by the even-odd rule.
+            pair, cnt = np.unique(rows * n_s + s[cols].astype(np.int64), return_counts=True)
+            pair = pair[cnt % 2 == 1]
+            pr, ps = pair // n_s, pair % n_s
             # Some sectors' line lists are not closed polygons (seen in MAP16), and parity
             # over an open polygon is meaningless far away: a point must also lie in the
             # sector's bounding box. Where several sectors still claim it, the smallest
             # box wins (an inner sector rather than the one around it).
             bb = self._sector_boxes()
-            inside = (counts % 2 == 1) & (bb[None, :, 0] <= qx) & (qx <= bb[None, :, 2]) & \
-                     (bb[None, :, 1] <= qy) & (qy <= bb[None, :, 3])
-            area = (bb[:, 2] - bb[:, 0]) * (bb[:, 3] - bb[:, 1])
-            score = np.where(inside, area[None, :], np.inf)
-            any_in = inside.any(axis=1)
-            out[i:i + 2048] = np.where(any_in, score.argmin(axis=1), -1)
+            qxs, qys = qx[pr, 0], qy[pr, 0]
+            ok = (bb[ps, 0] <= qxs) & (qxs <= bb[ps, 2]) & (bb[ps, 1] <= qys) & (qys <= bb[ps, 3])
+            pr, ps = pr[ok], ps[ok]
+            area = (bb[ps, 2] - bb[ps, 0]) * (bb[ps, 3] - bb[ps, 1])
+            order = np.lexsort((area, pr))  # by point, then smallest area first
+            pr, ps = pr[order], ps[order]
+            first = np.ones(len(pr), dtype=bool)
+            first[1:] = pr[1:] != pr[:-1]
+            chunk = np.full(len(qx), -1, dtype=np.int64)
+            chunk[pr[first]] = ps[first]
+            out[i:i + 2048] = chunk
         return out
 
     @property
@@ -340,9 +350,13 @@ class MapGeometry:
         sec = self.sector_at(gx, gy)
         cand = np.nonzero((sec >= 0) & reach[np.maximum(sec, 0)])[0]
         free = np.zeros(gx.shape, dtype=bool)
-        for i in range(0, len(cand), 512):
-            idx = cand[i:i + 512]
-            free[idx] = self.is_free(gx[idx], gy[idx], self.floors[sec[idx]])
+        # One grid row at a time: a thin strip meets few lines, which keeps the [points,
+        # lines] arrays of is_free small (chunks of scattered cells met most of the map).
+        rows = cand // nx
+        bounds = np.flatnonzero(np.diff(rows)) + 1
+        for idx in np.split(cand, bounds):
+            if len(idx):
+                free[idx] = self.is_free(gx[idx], gy[idx], self.floors[sec[idx]])
         self.free = free.reshape(ny, nx)
 
     def cell_centres(self) -> np.ndarray:
