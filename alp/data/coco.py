@@ -429,14 +429,14 @@ class CocoWriter:
 
 # ----------------------------------------------------------------------------- reader
 
-def _read_json_object(path: Path, expected: str = "") -> dict:
-    """A JSON object from ``path``, or a one-line UserError naming the file."""
+def _read_json(path: Path, kind: type = dict, expected: str = ""):
+    """A JSON object (or list, with ``kind=list``) from ``path``, or a one-line UserError naming the file."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise UserError(f"{path} is not valid JSON: {_one_line(e)}") from None
-    if not isinstance(data, dict):
-        raise UserError(f"{path} must hold a JSON object{expected}")
+    if not isinstance(data, kind):
+        raise UserError(f"{path} must hold a JSON {'object' if kind is dict else 'list'}{expected}")
     return data
 
 
@@ -499,7 +499,7 @@ class CocoDataset(torch.utils.data.Dataset):
         ann_path = root / ANNOTATIONS
         if not ann_path.exists():
             raise UserError(f"dataset {root} has no {ANNOTATIONS} ({ann_path}); is it a dataset dir?")
-        data = _read_json_object(ann_path, " with images/annotations/categories")
+        data = _read_json(ann_path, dict, " with images/annotations/categories")
         missing = [k for k in ("images", "annotations", "categories") if not isinstance(data.get(k), list)]
         if missing:
             raise UserError(f"{ann_path} lacks the list(s) {', '.join(missing)}")
@@ -550,7 +550,7 @@ class CocoDataset(torch.utils.data.Dataset):
         p = self.root / STATUS
         if not p.exists():
             return None  # a plain COCO dir from another tool: nothing says it is partial
-        status = _read_json_object(p)
+        status = _read_json(p)
         if not status.get("complete", False):
             journal = self.root / JOURNAL
             n = _journal_count(journal) if journal.exists() else status.get("images", 0)
@@ -564,12 +564,7 @@ class CocoDataset(torch.utils.data.Dataset):
         p = self.root / METADATA
         by_id: dict[int, dict] = {}
         if p.exists():
-            try:
-                meta = json.loads(p.read_text(encoding="utf-8"))
-            except (json.JSONDecodeError, UnicodeDecodeError) as e:
-                raise UserError(f"{p} is not valid JSON: {_one_line(e)}") from None
-            if not isinstance(meta, list):
-                raise UserError(f"{p} must hold a JSON list (one object per image)")
+            meta = _read_json(p, list, " (one object per image)")
             for m in meta:
                 if isinstance(m, dict) and "image_id" in m:
                     by_id[m["image_id"]] = m

@@ -234,7 +234,7 @@ def finetune_depth(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = False
 
     ``model.pt`` is the checkpoint with the lowest RMSE on a slice held out of ``dataset``.
     """
-    from alp.downstream.engine import build_scheduler, fit, infinite_loader, resolve_device, split_train_val
+    from alp.downstream.engine import build_scheduler, fit, fit_options, resolve_device, split_train_val
 
     tc = dict(cfg["train"])
     device = resolve_device(str(cfg["device"]))
@@ -259,10 +259,6 @@ def finetune_depth(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = False
     kind, flip = tc["loss"], float(tc["hflip"])
     return fit(model, optimizer, scheduler,
                lambda m, b: depth_train_loss(m, b, device, image_size=size, kind=kind, flip_prob=flip),
-               lambda epoch: infinite_loader(train, int(tc["batch_size"]), collate, int(tc["workers"]),
-                                             int(tc["seed"]), epoch),
-               run_dir=run_dir, config=cfg, max_steps=int(tc["max_steps"]), device=device,
-               validate_fn=validate if val is not None else None, score_key="neg_rmse",
-               val_every=int(tc["val_every"]), ckpt_every=int(tc["ckpt_every"]), log_every=int(tc["log_every"]),
-               amp=bool(tc["amp"]), clip_grad=float(tc["clip_grad"]), resume=resume, progress=progress,
-               task="depth")
+               run_dir=run_dir, config=cfg, device=device, validate_fn=validate if val is not None else None,
+               score_key="neg_rmse", resume=resume, progress=progress, task="depth",
+               **fit_options(tc, train, collate))

@@ -253,7 +253,7 @@ def finetune_detection(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = F
     (``train.val_fraction``) held out of ``dataset``; the evaluation splits are never seen.
     With ``train.filter_empty`` the images without instances are left out of training.
     """
-    from alp.downstream.engine import build_scheduler, fit, infinite_loader, resolve_device, split_train_val
+    from alp.downstream.engine import build_scheduler, fit, fit_options, resolve_device, split_train_val
 
     tc = cfg["train"]
     device = resolve_device(str(cfg["device"]))
@@ -276,10 +276,6 @@ def finetune_detection(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = F
 
     flip = float(tc["hflip"])
     return fit(model, optimizer, scheduler, lambda m, b: detection_loss(m, b, device, flip),
-               lambda epoch: infinite_loader(train, int(tc["batch_size"]), collate, int(tc["workers"]),
-                                             int(tc["seed"]), epoch),
-               run_dir=run_dir, config=cfg, max_steps=int(tc["max_steps"]), device=device,
-               validate_fn=validate if val is not None else None, score_key="box_ap50",
-               val_every=int(tc["val_every"]), ckpt_every=int(tc["ckpt_every"]), log_every=int(tc["log_every"]),
-               amp=bool(tc["amp"]), clip_grad=float(tc["clip_grad"]), resume=resume, progress=progress,
-               task="detect")
+               run_dir=run_dir, config=cfg, device=device, validate_fn=validate if val is not None else None,
+               score_key="box_ap50", resume=resume, progress=progress, task="detect",
+               **fit_options(tc, train, collate))

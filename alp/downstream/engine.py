@@ -259,6 +259,15 @@ class TrainingDiverged(UserError):
 # ----------------------------------------------------------------------------- loop
 
 
+def fit_options(tc: dict, train, collate: Callable) -> dict:
+    """``fit``'s keyword arguments that come straight from a config's ``train`` section."""
+    return {"batches": lambda epoch: infinite_loader(train, int(tc["batch_size"]), collate, int(tc["workers"]),
+                                                     int(tc["seed"]), epoch),
+            "max_steps": int(tc["max_steps"]), "val_every": int(tc["val_every"]),
+            "ckpt_every": int(tc["ckpt_every"]), "log_every": int(tc["log_every"]), "amp": bool(tc["amp"]),
+            "clip_grad": float(tc["clip_grad"])}
+
+
 def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: Callable, batches: Callable,
         *, run_dir: str | os.PathLike, config: dict, max_steps: int, device: torch.device,
         validate_fn: Callable[[nn.Module], dict] | None = None, score_key: str = "score",
