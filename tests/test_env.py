@@ -289,3 +289,19 @@ def test_step_info_decodes_labels_on_demand(env_factory):
     assert info["objects"] == objs
     plain = pickle.loads(pickle.dumps(info))
     assert type(plain) is dict and set(plain) == set(info)
+
+
+def test_episode_draws_depend_only_on_seed_and_index(env_factory):
+    """A restarted worker can carry on the episode sequence: episode e of seed s is the same
+    whether reached by e resets or asked for directly."""
+    env = env_factory(scenes="train", labels=False)
+    starts = []
+    for e in range(3):
+        _, info = env.reset(seed=11) if e == 0 else env.reset()
+        starts.append((info["scene"], info["pose"].tolist(), info["episode_id"]))
+    other = env_factory(scenes="train", labels=False)
+    obs, info = other.reset(seed=11, options={"episode": 2})
+    assert (info["scene"], info["pose"].tolist(), info["episode_id"]) == starts[2]
+    _, info = other.reset()  # and goes on from there
+    _, ref = env.reset()
+    assert (info["scene"], info["pose"].tolist()) == (ref["scene"], ref["pose"].tolist())

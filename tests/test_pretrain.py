@@ -35,6 +35,32 @@ def test_resume_reproduces_the_losses_of_an_uninterrupted_run(tmp_path):
     assert all(torch.allclose(sa[k].float(), sb[k].float(), atol=1e-6) for k in sa)
 
 
+def test_resume_after_a_worker_restart_reproduces_the_run(tmp_path):
+    """ViZDoom can segfault: the dead worker is replaced, the restart is logged, and a
+    resume replays it (killing the worker at the same step), so the losses match."""
+    from alp.rl.trainer import Pretrainer
+
+    cfg = _cfg("rnd_alp", "total_frames=512", "log.checkpoint_every=100", "collect.enabled=false")
+    tr = Pretrainer(cfg, tmp_path / "run", log=False)
+    try:
+        tr.train_update()
+        tr.envs.kill_worker(1)
+        tr.train_update()  # its first step finds worker 1 dead
+        assert tr.worker_restarts == 1 and tr.restart_log == [(tr.T, 1)]
+        tr.save_checkpoint()
+        after = tr.train_update()
+    finally:
+        tr.close()
+    again = Pretrainer(cfg, tmp_path / "run", resume=True, log=False)
+    try:
+        assert again.worker_restarts == 1 and again.restart_log == [(again.T, 1)]
+        replayed = again.train_update()
+    finally:
+        again.close()
+    for k in LOSS_KEYS:
+        assert after[k] == pytest.approx(replayed[k], rel=1e-5, abs=1e-7), k
+
+
 @pytest.mark.slow
 def test_smoke_learning_idm_accuracy_rises_above_chance(tmp_path):
     cfg = _cfg("rnd_alp", "total_frames=3072", "collect.enabled=false", "ppo.lr=0.001", "ppo.lr_anneal=false")

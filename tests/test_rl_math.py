@@ -1,5 +1,6 @@
 """Exact checks of the RL math (no simulator): GAE, IDM windows, storage, normaliser, LSTM masks."""
 import numpy as np
+import pytest
 import torch
 
 from alp.rl.intrinsic import RewardNormalizer, RunningMeanStd
@@ -85,7 +86,8 @@ def test_reward_normalizer_divides_by_std_of_discounted_returns():
     assert torch.allclose(out, r / std, rtol=1e-3)
 
 
-def test_lstm_state_is_reset_at_episode_starts():
+@pytest.mark.parametrize("core,layers", [("lstm", 2), ("gru", 1)])
+def test_recurrent_state_is_reset_at_episode_starts(core, layers):
     from alp.models.policy import ActorCritic
     import torch.nn as nn
 
@@ -93,15 +95,16 @@ def test_lstm_state_is_reset_at_episode_starts():
         features_dim = 4
 
     torch.manual_seed(0)
-    ac = ActorCritic(Feat(), hidden_size=8, action_embed_dim=2)
+    ac = ActorCritic(Feat(), hidden_size=8, action_embed_dim=2, core=core)
+    assert ac.initial_state(3).shape == (3, layers, 8)
     T, N = 6, 2
     feats, prev = torch.randn(T, N, 4), torch.randint(0, 4, (T, N))
-    state = torch.randn(N, 2, 8)
+    state = torch.randn(N, layers, 8)
     masks = torch.ones(T, N)
     masks[3, 1] = 0.0  # env 1 starts a new episode at t=3
     out, _ = ac.core(feats, prev, state, masks)
     # env 1 from t=3 must equal a fresh run from zero state on its frames 3..5
-    fresh, _ = ac.core(feats[3:, 1:], prev[3:, 1:], torch.zeros(1, 2, 8), torch.ones(3, 1))
+    fresh, _ = ac.core(feats[3:, 1:], prev[3:, 1:], torch.zeros(1, layers, 8), torch.ones(3, 1))
     assert torch.allclose(out[3:, 1:], fresh, atol=1e-6)
     # env 0 (no reset) equals one step at a time
     step_out, st = [], state[:1]

@@ -2,6 +2,7 @@
 env:
   scenes: train          # a split name (train, test) or a list of wad:MAP
   resolution: 160x120    # ViZDoom's screen sizes: 160x120, 256x192, 320x240, ...
+  obs_size: null         # WxH to resize the RGB observation to (needs labels: false), e.g. 128x72
   labels: true           # depth, instance masks and boxes in info (never shown to the policy)
   max_steps: 512         # episode length in agent steps
   forward_units: 16.0    # map units per forward step (~0.5 m at 32 units per metre)

@@ -5,10 +5,12 @@ seed: 0
 num_envs: 20            # parallel envs per rank (paper: 20 threads)
 total_frames: 8000000   # agent steps over all ranks (paper: 8M)
 torch_threads: 1         # more threads thrash when the cores are shared
+learner_threads: 0       # torch threads for the update, while the envs wait (0: as torch_threads)
 device: auto            # auto | cpu | cuda
 model:
   backbone: {arch: resnet50, width: 1.0, norm: bn, input_pool: true}
-  hidden_size: 512      # LSTM
+  hidden_size: 512      # recurrent core
+  core: lstm            # lstm (the paper's) | gru (Sample Factory's)
   action_embed_dim: 32
 method:
   policy: learned       # learned | random (uniform actions, no learning at all)

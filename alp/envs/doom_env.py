@@ -24,6 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import vizdoom as vzd
+from PIL import Image
 
 from alp.envs.geometry import load_geometry
 from alp.envs.labels import MIN_BOX_SIDE, MIN_FILL, depth_metres, instance_labels
@@ -98,7 +99,10 @@ class DoomEnv(gym.Env):
 
     def __init__(self, scenes: str | list[str] = "train", resolution: str = "160x120", labels: bool = True,
                  max_steps: int = 512, forward_units: float = 16.0, turn_degrees: float = 30.0,
-                 min_box_side: float = MIN_BOX_SIDE, min_fill: float = MIN_FILL, seed: int | None = None):
+                 min_box_side: float = MIN_BOX_SIDE, min_fill: float = MIN_FILL, obs_size: str | None = None,
+                 seed: int | None = None):
+        from alp.errors import UserError
+
         self.scenes = resolve_scenes(scenes)
         self.resolution = resolution
         self.labels = bool(labels)
@@ -107,11 +111,23 @@ class DoomEnv(gym.Env):
         self.turn_degrees = float(turn_degrees)
         self.min_box_side, self.min_fill = min_box_side, min_fill
         w, h = (int(v) for v in resolution.lower().split("x"))
+        # obs_size: the RGB observation resized from the render resolution (Sample Factory's
+        # 160x120 -> 128x72), done here so a vector env's workers share the work.
+        self.obs_size = None
+        if obs_size:
+            try:
+                w, h = (int(v) for v in str(obs_size).lower().split("x"))
+            except ValueError:
+                raise UserError(f"env.obs_size {obs_size!r}; valid: WxH such as 128x72, or null") from None
+            if self.labels:
+                raise UserError(f"env.obs_size {obs_size!r} needs env.labels=false (labels stay at the render size)")
+            self.obs_size = (w, h)
         self.observation_space = gym.spaces.Dict({"rgb": gym.spaces.Box(0, 255, (h, w, 3), np.uint8)})
         self.action_space = gym.spaces.Discrete(3)
         self._game: vzd.DoomGame | None = None
         self._map: str | None = None
         self._episode = -1
+        self._seed: int | None = None
         self._gv_all = (vzd.GameVariable.POSITION_X, vzd.GameVariable.POSITION_Y, vzd.GameVariable.POSITION_Z,
                         vzd.GameVariable.ANGLE)
         if seed is not None:
@@ -153,9 +169,23 @@ class DoomEnv(gym.Env):
 
     # ---- gymnasium API --------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        """Start the next episode (or, with ``options["episode"] = e``, episode e).
+
+        Episode e draws its scene, start pose and engine seed from
+        ``numpy.random.default_rng([seed, e])``: it depends only on the seed and its index,
+        so a worker that is restarted after a crash can carry on with the same episodes an
+        uninterrupted one would have had. ``options`` may also fix ``scene``, ``pose``
+        ``(x, y, heading)`` and ``engine_seed``.
+        """
         super().reset(seed=seed)
         options = options or {}
-        rng = self.np_random
+        if seed is not None:
+            self._seed, self._episode = int(seed), -1
+        elif self._seed is None:  # never seeded: draw one from gymnasium's RNG
+            self._seed, self._episode = int(self.np_random.integers(2**63)), -1
+        if "episode" in options:
+            self._episode = int(options["episode"]) - 1
+        rng = np.random.default_rng([self._seed, self._episode + 1])
         if "scene" in options:
             spec = resolve_scenes([options["scene"]])[0]
         else:
@@ -211,7 +241,10 @@ class DoomEnv(gym.Env):
         st = st if st is not None else self._game.get_state()
         info: dict[str, Any] = {"pose": self._pose.copy(), "scene": self._map, "episode_id": self._episode,
                                 "step": self._step, "blocked": blocked}
-        self._last_rgb = st.screen_buffer
+        rgb = st.screen_buffer
+        if self.obs_size is not None:  # Pillow's bilinear resize of a uint8 frame (~50 us)
+            rgb = np.asarray(Image.fromarray(rgb).resize(self.obs_size, Image.BILINEAR))
+        self._last_rgb = rgb
         if self.labels:
             depth_buf, labels_buf, labels = st.depth_buffer, st.labels_buffer, st.labels
             side, fill = self.min_box_side, self.min_fill
@@ -222,7 +255,7 @@ class DoomEnv(gym.Env):
 
             info = StepInfo(info, decode)
             self._last_labels = info
-        return {"rgb": st.screen_buffer}, info
+        return {"rgb": rgb}, info
 
     def render(self):
         return self._last_rgb

@@ -107,8 +107,13 @@ def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: di
 
 
 class DoomVectorEnv(gym.vector.VectorEnv):
-    """``num_envs`` DoomEnvs; worker ``i`` is seeded with ``seed + i`` (and re-seeded
-    ``seed + i + 100003 * restarts`` after a restart, so a restart is reproducible too)."""
+    """``num_envs`` DoomEnvs; worker ``i`` is seeded with ``seed + i``.
+
+    A worker that dies (ViZDoom can segfault) is replaced by a fresh one with the same seed
+    that starts the next episode of the dead one's sequence (``DoomEnv.reset``'s
+    ``episode`` option): the scenes and starts stay those of an uninterrupted run, and a
+    replay that kills the worker at the same step reproduces the restart exactly.
+    """
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
@@ -131,6 +136,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
                         for k, s in self._shapes.items()}
         self._bufs = _views(self._shared, self._shapes)
         self.restarts = np.zeros(self.num_envs, dtype=np.int64)
+        self._last_episode = np.full(self.num_envs, -1, dtype=np.int64)  # per worker, for restarts
         self._procs: list = [None] * self.num_envs
         self._engine_pids: list[list[int]] = [[] for _ in range(self.num_envs)]
         self._pipes: list = [None] * self.num_envs
@@ -141,7 +147,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
     # ---- workers --------------------------------------------------------------------
     def _start(self, i: int) -> None:
         parent, child = self._ctx.Pipe()
-        seed = self.seed + i + 100003 * int(self.restarts[i])
+        seed = self.seed + i
         p = self._ctx.Process(target=_worker, args=(i, self.env_cfg, seed, child, self._shared, self._shapes),
                               daemon=True, name=f"alp-doom-{i}")
         p.start()
@@ -187,7 +193,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         self._kill_engines(i)
         self.restarts[i] += 1
         self._start(i)
-        self._send(i, ("reset", None))
+        self._send(i, ("reset", {"episode": int(self._last_episode[i]) + 1}))
         status, info = self._recv(i)
         if status != "ok":
             raise RuntimeError(f"worker {i} failed again after a restart: {info}")
@@ -196,6 +202,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
 
     def _gather(self, results: list[dict]) -> dict[str, Any]:
         n = self.num_envs
+        self._last_episode[:] = [r["episode_id"] for r in results]
         infos: dict[str, Any] = {
             "pose": np.array([r["pose"] for r in results], dtype=np.float64),
             "scene": np.array([r["scene"] for r in results], dtype=object),
@@ -223,6 +230,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
             for i in range(self.num_envs):  # re-seed: fresh workers with the new seeds
                 self._procs[i].kill()
                 self._procs[i].join(timeout=5)
+                self._kill_engines(i)
                 self._start(i)
         results = []
         for i in range(self.num_envs):

@@ -163,7 +163,7 @@ class ViTBackbone(nn.Module):
 class ConvEncoder(nn.Module):
     """Sample Factory's ViZDoom encoder shape, for throughput comparisons (``ppo_sf``).
 
-    Input resized to 128x72 (W x H), then conv 8x8/4 (32), 4x4/2 (64), 3x3/2 (128), ELU,
+    Input resized to 128x72 (W x H) unless it already has that size (``env.obs_size``), then conv 8x8/4 (32), 4x4/2 (64), 3x3/2 (128), ELU,
     and a 512-unit linear layer: about 1.3M parameters. Not a dense backbone: it has no
     feature maps for Mask R-CNN.
     """
@@ -183,7 +183,8 @@ class ConvEncoder(nn.Module):
         """[B, 3, H, W] uint8 or float in [0, 1] -> [B, 512]."""
         if x.dtype == torch.uint8:
             x = x.float() / 255.0
-        x = nn.functional.interpolate(x, size=self.size, mode="bilinear", align_corners=False)
+        if tuple(x.shape[-2:]) != self.size:
+            x = nn.functional.interpolate(x, size=self.size, mode="bilinear", align_corners=False)
         return self.fc(self.conv(x - 0.5).flatten(1))
 
     def export_state_dict(self) -> dict[str, torch.Tensor]:

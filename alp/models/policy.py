@@ -3,6 +3,10 @@
 As the paper's appendix B (DD-PPO's agent without the goal encoder): the visual feature
 of ``M_repr`` is concatenated with an embedding of the previous action, passed through a
 one-layer LSTM (hidden 512), and linear heads give the action logits and the value.
+``core="gru"`` swaps the LSTM for a GRU (Sample Factory's default core, for ``ppo_sf``).
+
+The recurrent state is one tensor ``[N, L, hidden]`` with L = 2 (h, c) for the LSTM and
+L = 1 (h) for the GRU, so storage and checkpoints need not know which core runs.
 """
 from __future__ import annotations
 
@@ -33,16 +37,23 @@ def encode_rgb(backbone: nn.Module, rgb: torch.Tensor) -> torch.Tensor:
 class ActorCritic(nn.Module):
     """Recurrent actor-critic. ``prev_action`` uses index 0 for "none" and a+1 for action a."""
 
+    CORES = {"lstm": (nn.LSTM, 2), "gru": (nn.GRU, 1)}
+
     def __init__(self, backbone: nn.Module, num_actions: int = 3, hidden_size: int = 512,
-                 action_embed_dim: int = 32, detach_backbone: bool = False):
+                 action_embed_dim: int = 32, detach_backbone: bool = False, core: str = "lstm"):
         super().__init__()
+        if core not in self.CORES:
+            raise ValueError(f"model.core {core!r}; valid: {', '.join(self.CORES)}")
         self.backbone = backbone
         self.num_actions = num_actions
         self.hidden_size = hidden_size
         # detach_backbone: the policy reads the features but PPO does not train them.
         self.detach_backbone = detach_backbone
         self.prev_action_embed = nn.Embedding(num_actions + 1, action_embed_dim)
-        self.lstm = nn.LSTM(backbone.features_dim + action_embed_dim, hidden_size)
+        rnn, self.state_layers = self.CORES[core]
+        self.core_type = core
+        # the attribute keeps its name for either core so LSTM checkpoints load unchanged
+        self.lstm = rnn(backbone.features_dim + action_embed_dim, hidden_size)
         self.actor = nn.Linear(hidden_size, num_actions)
         self.critic = nn.Linear(hidden_size, 1)
         nn.init.orthogonal_(self.actor.weight, gain=0.01)
@@ -51,8 +62,8 @@ class ActorCritic(nn.Module):
         nn.init.zeros_(self.critic.bias)
 
     def initial_state(self, num_envs: int, device=None) -> torch.Tensor:
-        """Zero LSTM state ``[N, 2, hidden]`` (h and c stacked)."""
-        return torch.zeros(num_envs, 2, self.hidden_size, device=device)
+        """Zero recurrent state ``[N, L, hidden]`` (L = 2: h and c stacked; L = 1 for the GRU)."""
+        return torch.zeros(num_envs, self.state_layers, self.hidden_size, device=device)
 
     def encode(self, rgb: torch.Tensor) -> torch.Tensor:
         """``[B, H, W, 3]`` uint8 -> features ``[B, D]``."""
@@ -60,16 +71,16 @@ class ActorCritic(nn.Module):
 
     def core(self, feats: torch.Tensor, prev_actions: torch.Tensor, state: torch.Tensor,
              masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Run the LSTM over a sequence.
+        """Run the recurrent core over a sequence.
 
-        feats ``[T, N, D]``, prev_actions ``[T, N]`` (0 = none), state ``[N, 2, hidden]``,
+        feats ``[T, N, D]``, prev_actions ``[T, N]`` (0 = none), state ``[N, L, hidden]``,
         masks ``[T, N]`` (0 where o_t starts an episode, which zeroes the state first).
-        Returns outputs ``[T, N, hidden]`` and the final state ``[N, 2, hidden]``.
+        Returns outputs ``[T, N, hidden]`` and the final state ``[N, L, hidden]``.
         """
         if self.detach_backbone:
             feats = feats.detach()
         x = torch.cat([feats, self.prev_action_embed(prev_actions)], dim=-1)  # [T, N, D+E]
-        h, c = state[:, 0].unsqueeze(0).contiguous(), state[:, 1].unsqueeze(0).contiguous()
+        hs = state.transpose(0, 1).contiguous()  # [L, N, hidden]: one layer, L = (h, c) or (h,)
         outs = []
         T = x.shape[0]
         t = 0
@@ -78,11 +89,15 @@ class ActorCritic(nn.Module):
         for end in resets + [T]:
             if end == t:
                 continue
-            m = masks[t].view(1, -1, 1)
-            out, (h, c) = self.lstm(x[t:end], (h * m, c * m))
+            hs = hs * masks[t].view(1, -1, 1)
+            if self.state_layers == 2:
+                out, (h, c) = self.lstm(x[t:end], (hs[0:1].contiguous(), hs[1:2].contiguous()))
+                hs = torch.cat([h, c])
+            else:
+                out, hs = self.lstm(x[t:end], hs)
             outs.append(out)
             t = end
-        return torch.cat(outs), torch.stack([h[0], c[0]], dim=1)
+        return torch.cat(outs), hs.transpose(0, 1)
 
     def heads(self, core_out: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.actor(core_out), self.critic(core_out).squeeze(-1)

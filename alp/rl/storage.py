@@ -17,7 +17,7 @@ class RolloutStorage:
     """
 
     def __init__(self, num_steps: int, num_envs: int, obs_shape: tuple[int, int, int],
-                 hidden_size: int, features_dim: int | None = None, device="cpu"):
+                 hidden_size: int, features_dim: int | None = None, device="cpu", state_layers: int = 2):
         T, N = num_steps, num_envs
         self.num_steps, self.num_envs = T, N
         self.obs = torch.zeros(T + 1, N, *obs_shape, dtype=torch.uint8, device=device)  # [T+1, N, H, W, 3]
@@ -30,7 +30,7 @@ class RolloutStorage:
         self.log_probs = torch.zeros(T, N, device=device)
         self.rewards = torch.zeros(T, N, device=device)
         self.dones = torch.zeros(T, N, device=device)
-        self.state = torch.zeros(N, 2, hidden_size, device=device)
+        self.state = torch.zeros(N, state_layers, hidden_size, device=device)  # [N, L, hidden]
         self.step = 0
 
     def insert(self, *, obs: torch.Tensor, masks: torch.Tensor, prev_actions: torch.Tensor,
@@ -79,7 +79,7 @@ class RolloutStorage:
                 "dones": self.dones[:, idx],
                 "advantages": advantages[:, idx],
                 "returns": returns[:, idx],
-                "state": self.state[idx],                   # [n, 2, hidden]
+                "state": self.state[idx],                   # [n, L, hidden]
             }
 
     def state_dict(self) -> dict:

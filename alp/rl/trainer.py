@@ -60,9 +60,11 @@ def build_networks(cfg: dict) -> Networks:
     method = cfg["method"]
     if method["policy"] not in ("learned", "random"):
         raise UserError(f"method.policy {method['policy']!r}; valid: learned, random")
+    if cfg["model"]["core"] not in ActorCritic.CORES:
+        raise UserError(f"model.core {cfg['model']['core']!r}; valid: {', '.join(ActorCritic.CORES)}")
     policy_backbone = make_backbone()
     ac = ActorCritic(policy_backbone, NUM_ACTIONS, cfg["model"]["hidden_size"], cfg["model"]["action_embed_dim"],
-                     detach_backbone=not method["pg_to_backbone"])
+                     detach_backbone=not method["pg_to_backbone"], core=cfg["model"]["core"])
     aux: dict[str, nn.Module] = {}
     icfg = cfg["idm"]
     if icfg["enabled"]:
@@ -204,6 +206,9 @@ class Pretrainer:
         self.device = self.dist.device
         self.log_enabled = log and self.is_main
         torch.set_num_threads(int(cfg["torch_threads"]))
+        # The env workers sleep during the update, so it may use more cores than acting does.
+        self.act_threads = torch.get_num_threads()
+        self.learner_threads = int(cfg["learner_threads"]) or self.act_threads
         self.num_envs = int(cfg["num_envs"])
         self.T = int(cfg["ppo"]["num_steps"])
         per_update = self.T * self.num_envs * self.dist.world_size
@@ -249,7 +254,7 @@ class Pretrainer:
         self.obs_shape = tuple(self.envs.single_observation_space["rgb"].shape)  # (H, W, 3)
         fdim = None if self.random_policy else self.nets.actor_critic.backbone.features_dim
         self.storage = RolloutStorage(self.T, self.num_envs, self.obs_shape, cfg["model"]["hidden_size"], fdim,
-                                      self.device)
+                                      self.device, self.nets.actor_critic.state_layers)
         self.update = 0
         self.frames = 0
         self.action_log: list[np.ndarray] = []  # [T, N] int8 per update, replayed on resume
@@ -293,6 +298,9 @@ class Pretrainer:
         self.last_trajectories: list[tuple[str, np.ndarray]] = []
         self.worker_restarts = 0
         self.restarted_envs: set[int] = set()
+        self.env_steps = 0  # vector steps taken so far (the index of restart events)
+        self.restart_log: list[tuple[int, int]] = []  # (vector step, env) of each worker restart
+        self._replaying = False
 
     def _start_episodes(self, infos: dict, which: np.ndarray) -> None:
         for i in np.nonzero(which)[0]:
@@ -307,18 +315,21 @@ class Pretrainer:
         final = infos.get("final_info")
         restarted = infos.get("worker_restarted")
         for i in range(self.num_envs):
-            if restarted is not None and bool(restarted[i]):
-                # a dead ViZDoom worker was replaced (DoomVectorEnv._restart); it is re-seeded,
-                # so from here this env's scenes and starts differ from an uninterrupted run
+            if restarted is not None and bool(restarted[i]) and not self._replaying:
+                # A dead ViZDoom worker was replaced (DoomVectorEnv._restart): its episode was
+                # cut short and it went on with its next one. Logged so that a resume can
+                # kill the worker at the same step and replay the run exactly.
                 self.worker_restarts += 1
                 self.restarted_envs.add(i)
+                self.restart_log.append((self.env_steps - 1, i))  # 0-based index of this vector step
                 print(f"alp pretrain: env worker {i} was restarted at update {self.update + 1}", file=sys.stderr)
             if dones[i]:
                 if "final_pose" in infos:  # the lead's DoomVectorEnv
                     pose = infos["final_pose"][i]
                 else:  # gymnasium's SAME_STEP vector envs
                     pose = _info_at(final, "pose", i) if isinstance(final, dict) else None
-                if pose is not None:
+                # a restarted worker's lost episode has no final pose (NaN): keep the poses seen
+                if pose is not None and np.all(np.isfinite(pose)):
                     self.ep_poses[i].append(np.asarray(pose, dtype=np.float64))
                     if self.trackers[i] is not None:
                         self.ep_coverage[i] = self.trackers[i].update(pose)
@@ -380,6 +391,7 @@ class Pretrainer:
             t1 = time.perf_counter()
             obs, _, term, trunc, infos = self.envs.step(a_np)
             t2 = time.perf_counter()
+            self.env_steps += 1
             dones = np.logical_or(term, trunc)
             self._track_ids(infos)
             self._observe_step(infos, dones)
@@ -427,6 +439,7 @@ class Pretrainer:
         frac = self.update / self.num_updates
         if not self.random_policy:
             t0 = time.perf_counter()
+            torch.set_num_threads(self.learner_threads)
             ac = self.nets.actor_critic
             next_value = ac.value(s.features[-1], s.prev_actions[-1], self._rollout_state, s.masks[-1])
             s.values[-1] = next_value
@@ -457,6 +470,7 @@ class Pretrainer:
             if self.dist.enabled:
                 for m in self.nets.modules().values():
                     ddp.all_reduce_buffers(m)
+            torch.set_num_threads(self.act_threads)
             t2 = time.perf_counter()
             timing["reward"] += t1 - t0
             timing["update"] += t2 - t1
@@ -611,6 +625,8 @@ class Pretrainer:
             "action_log": np.concatenate(self.action_log) if self.action_log else
             np.zeros((0, self.num_envs), np.int8),
             "last_trajectories": self.last_trajectories,
+            "restarts": {"count": self.worker_restarts, "envs": sorted(self.restarted_envs),
+                         "log": list(self.restart_log), "env_steps": self.env_steps},
         }
         atomic_save(ckpt, self._ckpt_path())
 
@@ -627,7 +643,7 @@ class Pretrainer:
         actions = ckpt["action_log"]
         if self.cfg["log"]["replay_on_resume"] and len(actions):
             t0 = time.perf_counter()
-            obs = self._replay(actions)
+            obs = self._replay(actions, [tuple(e) for e in (ckpt.get("restarts") or {}).get("log", [])])
             if self.log_enabled:
                 print(f"alp pretrain: replayed {len(actions)} env steps in {time.perf_counter() - t0:.1f}s",
                       flush=True)
@@ -641,6 +657,11 @@ class Pretrainer:
             self._set_first_obs(obs)  # fresh episodes: start the LSTM and masks from scratch
         self.last_trajectories = ckpt.get("last_trajectories", [])
         self.finished = []
+        r = ckpt.get("restarts") or {}
+        self.worker_restarts = int(r.get("count", 0))
+        self.restarted_envs = set(r.get("envs", []))
+        self.restart_log = [tuple(e) for e in r.get("log", [])]
+        self.env_steps = int(r.get("env_steps", len(actions)))
         rng = ckpt["rng"]
         torch.set_rng_state(rng["torch"])
         self.np_rng.bit_generator.state = rng["numpy_gen"]
@@ -650,14 +671,25 @@ class Pretrainer:
             self.collector.load_state_dict(ckpt["collector"])
         self._frame_chunks = ckpt.get("frame_chunks") or 0
 
-    def _replay(self, actions: np.ndarray):
-        """Step the freshly reset envs through the recorded actions (episode bookkeeping included)."""
+    def _replay(self, actions: np.ndarray, restarts: list[tuple[int, int]] = ()):
+        """Step the freshly reset envs through the recorded actions (episode bookkeeping
+        included), killing a worker before the step at which the run lost it, so the same
+        restart happens again."""
+        kills: dict[int, list[int]] = {}
+        for step, env in restarts:
+            kills.setdefault(int(step), []).append(int(env))
         obs = None
-        for a in actions:
-            obs, _, term, trunc, infos = self.envs.step(a.astype(np.int64))
-            dones = np.logical_or(term, trunc)
-            self._track_ids(infos)
-            self._observe_step(infos, dones)
+        self._replaying = True
+        try:
+            for j, a in enumerate(actions):
+                for env in kills.get(j, ()):
+                    self.envs.kill_worker(env)
+                obs, _, term, trunc, infos = self.envs.step(a.astype(np.int64))
+                dones = np.logical_or(term, trunc)
+                self._track_ids(infos)
+                self._observe_step(infos, dones)
+        finally:
+            self._replaying = False
         self.finished = []
         return obs
 
