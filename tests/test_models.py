@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from alp.config import load_config
+from alp.errors import UserError
 from alp.models.backbone import build_backbone
 from alp.models.heads import CRLHead, IDMHead, augment
 from alp.rl.intrinsic import RNDReward, RewardTrainer
@@ -133,16 +134,35 @@ def test_reward_loss_trains_own_representation(name):
     assert _grad_norm(nets.actor_critic.backbone) == 0.0
 
 
-def test_alp_reward_loss_does_not_reach_shared_backbone():
-    cfg = load_config("crl_alp", "smoke")
-    nets = build_networks(cfg)
+def test_rnd_alp_reward_loss_does_not_reach_shared_backbone():
+    nets = build_networks(load_config("rnd_alp", "smoke"))
     obs = torch.randint(0, 255, (6, 32, 40, 3), dtype=torch.uint8)
     feats = nets.actor_critic.encode(obs)
     r, cache = nets.reward_model.rewards(obs, feats)
     assert r.shape == (6,)
-    nets.reward_model.loss(obs, feats, {})["loss"].backward()
+    nets.reward_model.loss(obs, feats, cache)["loss"].backward()
     assert _grad_norm(nets.actor_critic.backbone) == 0.0
     assert _grad_norm(nets.reward_model.head) > 0
+
+
+def test_crl_alp_contrastive_loss_trains_the_shared_backbone():
+    from alp.rl.intrinsic import RewardTrainer
+
+    nets = build_networks(load_config("crl_alp", "smoke"))
+    obs = torch.randint(0, 255, (6, 32, 40, 3), dtype=torch.uint8)
+    feats = nets.actor_critic.encode(obs)
+    r, cache = nets.reward_model.rewards(obs, feats)
+    assert r.shape == (6,) and not cache  # no cached no-grad features: the loss re-encodes with grad
+    nets.reward_model.loss(obs, feats, cache)["loss"].backward()
+    assert _grad_norm(nets.actor_critic.backbone) > 0 and _grad_norm(nets.reward_model.head) > 0
+    trainer = RewardTrainer(nets.reward_model)
+    backbone_ids = {id(p) for p in nets.actor_critic.backbone.parameters()}
+    assert backbone_ids <= {id(p) for p in trainer.params}, "its optimiser steps the shared backbone"
+
+
+def test_rnd_cannot_train_a_shared_backbone():
+    with pytest.raises(UserError, match="reward.encoder=shared is for crl"):
+        build_networks(load_config("rnd_alp", "smoke", ["reward.encoder=shared"]))
 
 
 def test_encode_rgb_equals_backbone_forward():

@@ -19,8 +19,12 @@ def _cfg(name, *over):
     return load_config(name, "smoke", ["log.progress=false", *over])
 
 
-def test_resume_reproduces_the_losses_of_an_uninterrupted_run(tmp_path):
-    over = ("total_frames=512", "log.checkpoint_every=100")
+@pytest.mark.parametrize("groups", [1, 2])
+def test_resume_reproduces_the_losses_of_an_uninterrupted_run(tmp_path, groups):
+    """With env_groups=2 the envs are stepped in two staggered halves; the resume replays
+    the logged actions with plain full steps, so it also checks that the pipelined rollout
+    stored each env's own frames, actions and episode ends."""
+    over = ("total_frames=512", "log.checkpoint_every=100", f"env_groups={groups}")
     _, full = pretrain(_cfg("rnd_alp", *over), tmp_path / "full", max_updates=4, log=False)
     code, first = pretrain(_cfg("rnd_alp", *over), tmp_path / "split", max_updates=2, log=False)
     assert code == 0 and (tmp_path / "split" / "checkpoint.pt").exists()

@@ -3,6 +3,8 @@
 base: _env
 seed: 0
 num_envs: 20            # parallel envs per rank (paper: 20 threads)
+env_groups: 1           # 2: step half the envs while the policy acts for the other half (Sample Factory's
+                        # double-buffered sampling); 1: act for all, then step all
 total_frames: 8000000   # agent steps over all ranks (paper: 8M)
 torch_threads: 1         # more threads thrash when the cores are shared
 learner_threads: 0       # torch threads for the update, while the envs wait (0: as torch_threads)
@@ -43,7 +45,8 @@ idm:
   max_windows: 0        # 0: every valid window of the minibatch
 reward:
   type: none            # rnd | crl | none
-  encoder: policy       # policy: heads on the policy backbone's detached features | own: separate backbone
+  encoder: policy       # policy: heads on the policy backbone's detached features | shared: the loss trains
+                        # that backbone too (crl only) | own: a separate backbone
   lr: 1.0e-4
   epochs: 1
   num_minibatches: 2

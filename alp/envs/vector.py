@@ -137,6 +137,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         self._bufs = _views(self._shared, self._shapes)
         self.restarts = np.zeros(self.num_envs, dtype=np.int64)
         self._last_episode = np.full(self.num_envs, -1, dtype=np.int64)  # per worker, for restarts
+        self._sent: dict[int, bool] = {}  # env -> whether its step command went out (False: dead pipe)
         self._procs: list = [None] * self.num_envs
         self._engine_pids: list[list[int]] = [[] for _ in range(self.num_envs)]
         self._pipes: list = [None] * self.num_envs
@@ -200,9 +201,10 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         info.update(episode_end=True, worker_restarted=True, truncated=True)
         return info
 
-    def _gather(self, results: list[dict]) -> dict[str, Any]:
-        n = self.num_envs
-        self._last_episode[:] = [r["episode_id"] for r in results]
+    def _gather(self, results: list[dict], idx: slice = slice(None)) -> dict[str, Any]:
+        """Infos of the envs ``idx`` (all by default), from their workers' results."""
+        n = len(results)
+        self._last_episode[idx] = [r["episode_id"] for r in results]
         infos: dict[str, Any] = {
             "pose": np.array([r["pose"] for r in results], dtype=np.float64),
             "scene": np.array([r["scene"] for r in results], dtype=object),
@@ -219,8 +221,8 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         infos["objects"] = objects
         if self.labels:
             # Copies: the shared buffers are overwritten by the next step.
-            infos["depth"] = self._bufs["depth"].copy()
-            infos["instances"] = self._bufs["instances"].copy()
+            infos["depth"] = self._bufs["depth"][idx].copy()
+            infos["instances"] = self._bufs["instances"][idx].copy()
         return infos
 
     # ---- VectorEnv API ---------------------------------------------------------------
@@ -243,19 +245,34 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         return {"rgb": self._bufs["rgb"].copy()}, self._gather(results)
 
     def step(self, actions):
-        actions = np.asarray(actions).reshape(self.num_envs)
-        sent = [self._send(i, ("step", int(a))) for i, a in enumerate(actions)]
+        self.step_send(actions)
+        return self.step_recv()
+
+    # Stepping a subset: Sample Factory's double-buffered sampling steps one half of the
+    # envs while the policy acts for the other half. step_send returns at once (the
+    # workers run in their own processes); step_recv waits for those same envs.
+    def step_send(self, actions, idx: slice = slice(None)) -> None:
+        """Send ``actions`` (one per env of ``idx``, a slice of the env indices)."""
+        envs = range(self.num_envs)[idx]
+        actions = np.asarray(actions).reshape(len(envs))
+        for i, a in zip(envs, actions):
+            self._sent[i] = self._send(i, ("step", int(a)))
+
+    def step_recv(self, idx: slice = slice(None)):
+        """Results of the envs ``idx`` (obs, rewards, terminated, truncated, infos), each of their length."""
         results = []
-        for i in range(self.num_envs):
-            status, info = self._recv(i) if sent[i] else ("dead", None)
+        for i in range(self.num_envs)[idx]:
+            if i not in self._sent:
+                raise RuntimeError(f"step_recv: env {i} has no step in flight (call step_send first)")
+            status, info = self._recv(i) if self._sent.pop(i) else ("dead", None)
             if status == "error":
                 raise RuntimeError(f"worker {i} failed:\n{info}")
             results.append(info if status == "ok" else self._restart(i))
-        infos = self._gather(results)
-        rewards = np.zeros(self.num_envs, dtype=np.float32)  # the simulator gives none; rewards are intrinsic
+        infos = self._gather(results, idx)
+        rewards = np.zeros(len(results), dtype=np.float32)  # the simulator gives none; rewards are intrinsic
         terminated = np.array([r.get("terminated", False) for r in results])
         truncated = np.array([r.get("truncated", False) for r in results])
-        return {"rgb": self._bufs["rgb"].copy()}, rewards, terminated, truncated, infos
+        return {"rgb": self._bufs["rgb"][idx].copy()}, rewards, terminated, truncated, infos
 
     def _kill_engines(self, i: int) -> None:
         import os

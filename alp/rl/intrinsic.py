@@ -1,10 +1,12 @@
 """Intrinsic rewards (RND, CRL), their running-std normaliser, and the IDM auxiliary loss.
 
-A reward model either owns a backbone (the ``rnd``/``crl`` baselines: a separate network
-trained only by the reward loss) or reads the policy backbone's detached features (the
-``*_alp`` methods: the reward loss trains only its heads, so ``M_repr`` gets gradient
-from PPO and IDM alone). Rewards are the novelty of the frame an action leads to,
-r_t = r(o_{t+1}).
+A reward model either owns a backbone (``reward.encoder=own``: the ``rnd``/``crl``
+baselines, a separate network trained only by the reward loss), reads the policy
+backbone's detached features (``policy``: ``rnd_alp``, the reward loss trains only its
+heads, so ``M_repr`` gets gradient from PPO and IDM alone), or trains the shared backbone
+too (``shared``: ``crl_alp``, whose InfoNCE is a representation objective like IDM; on
+detached features of a policy backbone the contrastive heads stayed at chance). Rewards
+are the novelty of the frame an action leads to, r_t = r(o_{t+1}).
 """
 from __future__ import annotations
 
@@ -118,18 +120,24 @@ class CRLReward(nn.Module):
 
     def __init__(self, features_dim: int, hidden: int = 128, out_dim: int = 128, temperature: float = 0.07,
                  encoder: nn.Module | None = None, shared_encoder: nn.Module | None = None,
-                 generator: torch.Generator | None = None):
+                 generator: torch.Generator | None = None, train_shared: bool = False):
         super().__init__()
         self.head = CRLHead(features_dim, hidden, out_dim, temperature)
         self.encoder = encoder
-        # The shared (policy) backbone is read without gradient; it is not a submodule here.
+        # The shared (policy) backbone is not a submodule here (the policy owns and saves it);
+        # with train_shared the InfoNCE gradient reaches it through shared_parameters().
         self._shared = [shared_encoder] if shared_encoder is not None else []
+        self.train_shared = bool(train_shared and shared_encoder is not None)
         self.generator = generator
 
-    def _encode(self, x: torch.Tensor) -> torch.Tensor:
+    def shared_parameters(self) -> list[nn.Parameter]:
+        """Parameters outside this module that the reward loss trains (the shared backbone)."""
+        return list(self._shared[0].parameters()) if self.train_shared else []
+
+    def _encode(self, x: torch.Tensor, grad: bool = False) -> torch.Tensor:
         if self.encoder is not None:
             return self.encoder(x)
-        with torch.no_grad():
+        with torch.set_grad_enabled(grad and self.train_shared):
             return self._shared[0](x)
 
     def views(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -143,17 +151,19 @@ class CRLReward(nn.Module):
         v1, v2 = self.views(rgb)
         f1, f2 = self._encode(v1), self._encode(v2)
         # keep the shared encoder's view features: the loss on a frozen encoder reuses them
-        cache = {"f1": f1, "f2": f2} if self.encoder is None else {}
+        cache = {"f1": f1, "f2": f2} if self.encoder is None and not self.train_shared else {}
         return 1.0 - self.head.similarity(f1, f2), cache
 
     def loss(self, rgb, shared_feats, cache: dict | None = None) -> dict[str, torch.Tensor]:
         if self.encoder is None and cache and "f1" in cache:
             f1, f2 = cache["f1"], cache["f2"]
         else:
-            if self.encoder is not None:
-                self.encoder.train()
+            enc = self.encoder if self.encoder is not None else self._shared[0]
+            was_training = enc.training
+            enc.train()
             v1, v2 = self.views(rgb)
-            f1, f2 = self._encode(v1), self._encode(v2)
+            f1, f2 = self._encode(v1, grad=True), self._encode(v2, grad=True)
+            enc.train(was_training)
         return self.head.loss(f1, f2)
 
 
@@ -163,7 +173,8 @@ class RewardTrainer:
     def __init__(self, model: nn.Module, lr: float = 1e-4, epochs: int = 1, num_minibatches: int = 2,
                  max_grad_norm: float | None = None, grad_hook=None):
         self.model = model
-        self.params = [p for p in model.parameters() if p.requires_grad]
+        shared = getattr(model, "shared_parameters", lambda: [])()
+        self.params = [p for p in [*model.parameters(), *shared] if p.requires_grad]
         self.optimizer = torch.optim.Adam(self.params, lr=lr)
         self.epochs, self.num_minibatches = epochs, num_minibatches
         self.max_grad_norm, self.grad_hook = max_grad_norm, grad_hook
@@ -247,10 +258,15 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
     kind = cfg["type"]
     if kind == "none":
         return None
+    from alp.errors import UserError
+
     own = cfg["encoder"] == "own"
-    if cfg["encoder"] not in ("own", "policy"):
-        from alp.errors import UserError
-        raise UserError(f"reward.encoder {cfg['encoder']!r}; valid: own, policy")
+    if cfg["encoder"] not in ("own", "policy", "shared"):
+        raise UserError(f"reward.encoder {cfg['encoder']!r}; valid: own, policy, shared")
+    if kind == "rnd" and cfg["encoder"] == "shared":
+        # the RND error on a trained backbone can be driven to 0 by making its features constant
+        raise UserError("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
+                        "valid for rnd: own, policy")
     if kind == "rnd":
         enc = make_backbone() if own else None
         target = make_backbone() if own else None
@@ -258,6 +274,5 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
     if kind == "crl":
         enc = make_backbone() if own else None
         return CRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"], enc,
-                         None if own else policy_backbone, generator)
-    from alp.errors import UserError
+                         None if own else policy_backbone, generator, train_shared=cfg["encoder"] == "shared")
     raise UserError(f"unknown reward.type {kind!r}; valid: rnd, crl, none")

@@ -35,19 +35,26 @@ class RolloutStorage:
 
     def insert(self, *, obs: torch.Tensor, masks: torch.Tensor, prev_actions: torch.Tensor,
                actions: torch.Tensor, log_probs: torch.Tensor, values: torch.Tensor,
-               dones: torch.Tensor, features: torch.Tensor | None = None) -> None:
-        """Store step t (action, log_prob, value of o_t, done) and o_{t+1} with its mask."""
-        t = self.step
-        self.actions[t] = actions
-        self.log_probs[t] = log_probs
-        self.values[t] = values
-        self.dones[t] = dones
-        self.obs[t + 1] = obs
-        self.masks[t + 1] = masks
-        self.prev_actions[t + 1] = prev_actions
+               dones: torch.Tensor, features: torch.Tensor | None = None, t: int | None = None,
+               cols: slice = slice(None)) -> None:
+        """Store step t (action, log_prob, value of o_t, done) and o_{t+1} with its mask.
+
+        Without ``t`` it is the next step and the counter advances; with ``t`` and ``cols``
+        it fills those envs' columns of step t (env groups stepped in turn).
+        """
+        advance = t is None
+        t = self.step if advance else t
+        self.actions[t, cols] = actions
+        self.log_probs[t, cols] = log_probs
+        self.values[t, cols] = values
+        self.dones[t, cols] = dones
+        self.obs[t + 1, cols] = obs
+        self.masks[t + 1, cols] = masks
+        self.prev_actions[t + 1, cols] = prev_actions
         if features is not None and self.features is not None:
-            self.features[t + 1] = features
-        self.step = t + 1
+            self.features[t + 1, cols] = features
+        if advance:
+            self.step = t + 1
 
     def after_update(self, state: torch.Tensor) -> None:
         """The last observation becomes row 0 of the next rollout; ``state`` is the LSTM state."""

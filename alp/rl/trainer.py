@@ -251,6 +251,13 @@ class Pretrainer:
 
         self.env_seed = seed + 100003 * self.rank
         self.envs = make_envs(cfg["env"], self.num_envs, self.env_seed)
+        groups = int(cfg["env_groups"])
+        if groups < 1 or self.num_envs % groups or (groups > 1 and not hasattr(self.envs, "step_send")):
+            self.envs.close()
+            raise UserError(f"env_groups={groups}; valid: 1, or a divisor of num_envs={self.num_envs} "
+                            "(with the worker-process vector env)")
+        n = self.num_envs // groups
+        self.env_slices = [slice(g * n, (g + 1) * n) for g in range(groups)]
         self.obs_shape = tuple(self.envs.single_observation_space["rgb"].shape)  # (H, W, 3)
         fdim = None if self.random_policy else self.nets.actor_critic.backbone.features_dim
         self.storage = RolloutStorage(self.T, self.num_envs, self.obs_shape, cfg["model"]["hidden_size"], fdim,
@@ -298,36 +305,42 @@ class Pretrainer:
         self.last_trajectories: list[tuple[str, np.ndarray]] = []
         self.worker_restarts = 0
         self.restarted_envs: set[int] = set()
-        self.env_steps = 0  # vector steps taken so far (the index of restart events)
+        self._episode_ids = np.zeros(N, np.int64)  # per env, for the frame store
+        self._steps = np.zeros(N, np.int64)
         self.restart_log: list[tuple[int, int]] = []  # (vector step, env) of each worker restart
         self._replaying = False
 
-    def _start_episodes(self, infos: dict, which: np.ndarray) -> None:
-        for i in np.nonzero(which)[0]:
-            scene = _info_at(infos, "scene", i)
-            pose = _info_at(infos, "pose", i)
+    def _start_episodes(self, infos: dict, which: np.ndarray, offset: int = 0) -> None:
+        """Start the episodes of the envs ``offset + j`` for which ``which[j]`` (``infos`` of those envs)."""
+        for j in np.nonzero(which)[0]:
+            i = offset + int(j)
+            scene = _info_at(infos, "scene", j)
+            pose = _info_at(infos, "pose", j)
             self.ep_scene[i] = scene
             self.trackers[i] = _coverage_tracker(scene) if scene is not None else None
             self.ep_poses[i] = [] if pose is None else [np.asarray(pose, dtype=np.float64)]
             self.ep_coverage[i] = self.trackers[i].update(pose) if self.trackers[i] is not None else 0.0
 
-    def _observe_step(self, infos: dict, dones: np.ndarray) -> None:
+    def _observe_step(self, infos: dict, dones: np.ndarray, offset: int = 0, step_index: int = -1) -> None:
+        """Episode bookkeeping after vector step ``step_index`` for the envs ``offset ..
+        offset + len(dones) - 1``, whose ``infos`` these are."""
         final = infos.get("final_info")
         restarted = infos.get("worker_restarted")
-        for i in range(self.num_envs):
-            if restarted is not None and bool(restarted[i]) and not self._replaying:
+        for j in range(len(dones)):
+            i = offset + j
+            if restarted is not None and bool(restarted[j]) and not self._replaying:
                 # A dead ViZDoom worker was replaced (DoomVectorEnv._restart): its episode was
                 # cut short and it went on with its next one. Logged so that a resume can
                 # kill the worker at the same step and replay the run exactly.
                 self.worker_restarts += 1
                 self.restarted_envs.add(i)
-                self.restart_log.append((self.env_steps - 1, i))  # 0-based index of this vector step
+                self.restart_log.append((step_index, i))
                 print(f"alp pretrain: env worker {i} was restarted at update {self.update + 1}", file=sys.stderr)
-            if dones[i]:
+            if dones[j]:
                 if "final_pose" in infos:  # the lead's DoomVectorEnv
-                    pose = infos["final_pose"][i]
+                    pose = infos["final_pose"][j]
                 else:  # gymnasium's SAME_STEP vector envs
-                    pose = _info_at(final, "pose", i) if isinstance(final, dict) else None
+                    pose = _info_at(final, "pose", j) if isinstance(final, dict) else None
                 # a restarted worker's lost episode has no final pose (NaN): keep the poses seen
                 if pose is not None and np.all(np.isfinite(pose)):
                     self.ep_poses[i].append(np.asarray(pose, dtype=np.float64))
@@ -339,13 +352,13 @@ class Pretrainer:
                 self.last_trajectories.append((self.ep_scene[i], np.stack(self.ep_poses[i])))
                 self.last_trajectories = self.last_trajectories[-4 * self.num_envs:]
             else:
-                pose = _info_at(infos, "pose", i)
+                pose = _info_at(infos, "pose", j)
                 if pose is not None:
                     self.ep_poses[i].append(np.asarray(pose, dtype=np.float64))
                     if self.trackers[i] is not None:
                         self.ep_coverage[i] = self.trackers[i].update(pose)
         if dones.any():
-            self._start_episodes(infos, dones)
+            self._start_episodes(infos, dones, offset)
 
     # ---- rollout ------------------------------------------------------------------
     def _obs_tensor(self, obs) -> torch.Tensor:
@@ -370,58 +383,89 @@ class Pretrainer:
         s.state.zero_()
 
     def _rollout(self, collect: bool, timing: dict) -> list[dict]:
-        s, ac = self.storage, self.nets.actor_critic
+        """Fill the storage with ``T`` steps of every env.
+
+        With ``env_groups`` G > 1 (Sample Factory's double-buffered sampling) the envs are
+        split into G slices: while one slice's workers simulate, the policy encodes the
+        other slice's new frames and acts for it, so simulation and inference overlap. With
+        G = 1 it is the plain loop (act for all, step all, encode all).
+        """
+        s = self.storage
         state = s.state.clone()
         label_frames: list[dict] = []
         actions_log = np.zeros((self.T, self.num_envs), np.int8)
+        step0 = sum(len(a) for a in self.action_log)  # index of this rollout's first vector step
+        pending: dict[int, tuple] = {}
         for t in range(self.T):
-            t0 = time.perf_counter()
-            if self.random_policy:
-                actions = torch.from_numpy(self.np_rng.integers(NUM_ACTIONS, size=self.num_envs)).long()
-                log_probs = torch.full((self.num_envs,), -math.log(NUM_ACTIONS))
-                values = torch.zeros(self.num_envs)
-            else:
-                ac.eval()
-                actions, log_probs, values, state = ac.act(s.features[t], s.prev_actions[t], state, s.masks[t])
-            a_np = actions.cpu().numpy()
-            actions_log[t] = a_np
-            if self.frame_store is not None:
-                self.frame_store.add(s.obs[t].cpu().numpy(), a_np, np.arange(self.num_envs),
-                                     self._episode_ids, self._steps)
-            t1 = time.perf_counter()
-            obs, _, term, trunc, infos = self.envs.step(a_np)
-            t2 = time.perf_counter()
-            self.env_steps += 1
-            dones = np.logical_or(term, trunc)
-            self._track_ids(infos)
-            self._observe_step(infos, dones)
-            if collect:
-                label_frames.extend(self._label_frames(obs, infos))
-            done_t = torch.from_numpy(dones.astype(np.float32)).to(self.device)
-            rgb = self._obs_tensor(obs)
-            feats = self._encode(rgb)
-            prev = torch.where(done_t > 0, torch.zeros_like(actions), actions + 1)
-            s.insert(obs=rgb, masks=1.0 - done_t, prev_actions=prev, actions=actions, log_probs=log_probs,
-                     values=values, dones=done_t, features=feats)
-            t3 = time.perf_counter()
-            timing["act"] += (t1 - t0) + (t3 - t2)
-            timing["env"] += t2 - t1
+            for g, sl in enumerate(self.env_slices):
+                if g in pending:
+                    self._finish_step(pending.pop(g), sl, step0, collect, label_frames, timing)
+                pending[g] = self._act_and_send(t, sl, state, actions_log, timing)
+        for g, sl in enumerate(self.env_slices):
+            self._finish_step(pending.pop(g), sl, step0, collect, label_frames, timing)
         self.action_log.append(actions_log)
         self._rollout_state = state
         return label_frames
 
-    def _track_ids(self, infos: dict) -> None:
+    def _act_and_send(self, t: int, sl: slice, state: torch.Tensor, actions_log: np.ndarray, timing: dict):
+        """Act for envs ``sl`` at step t and send the actions to their workers (the state is updated in place)."""
+        t0 = time.perf_counter()
+        s, n = self.storage, sl.stop - sl.start
+        if self.random_policy:
+            actions = torch.from_numpy(self.np_rng.integers(NUM_ACTIONS, size=n)).long()
+            log_probs = torch.full((n,), -math.log(NUM_ACTIONS))
+            values = torch.zeros(n)
+        else:
+            ac = self.nets.actor_critic
+            ac.eval()
+            actions, log_probs, values, state[sl] = ac.act(s.features[t, sl], s.prev_actions[t, sl], state[sl],
+                                                           s.masks[t, sl])
+        a_np = actions.cpu().numpy()
+        actions_log[t, sl] = a_np
+        if self.frame_store is not None:
+            self.frame_store.add(s.obs[t, sl].cpu().numpy(), a_np, np.arange(self.num_envs)[sl],
+                                 self._episode_ids[sl], self._steps[sl])
+        if hasattr(self.envs, "step_send"):
+            self.envs.step_send(a_np, sl)
+            sent = None
+        else:  # gymnasium's vector envs step all envs at once (env_groups is 1)
+            sent = self.envs.step(a_np)
+        timing["act"] += time.perf_counter() - t0
+        return t, actions, log_probs, values, sent
+
+    def _finish_step(self, pending: tuple, sl: slice, step0: int, collect: bool, label_frames: list,
+                     timing: dict) -> None:
+        """Receive envs ``sl``'s step t, do its bookkeeping, encode the new frames, store it all."""
+        t, actions, log_probs, values, sent = pending
+        t0 = time.perf_counter()
+        obs, _, term, trunc, infos = self.envs.step_recv(sl) if sent is None else sent
+        t1 = time.perf_counter()
+        dones = np.logical_or(term, trunc)
+        self._track_ids(infos, sl)
+        self._observe_step(infos, dones, sl.start, step0 + t)
+        if collect:
+            label_frames.extend(self._label_frames(obs, infos))
+        done_t = torch.from_numpy(dones.astype(np.float32)).to(self.device)
+        rgb = self._obs_tensor(obs)
+        feats = self._encode(rgb)
+        prev = torch.where(done_t > 0, torch.zeros_like(actions), actions + 1)
+        self.storage.insert(obs=rgb, masks=1.0 - done_t, prev_actions=prev, actions=actions, log_probs=log_probs,
+                            values=values, dones=done_t, features=feats, t=t, cols=sl)
+        timing["env"] += t1 - t0
+        timing["act"] += time.perf_counter() - t1
+
+    def _track_ids(self, infos: dict, sl: slice = slice(None)) -> None:
         ep = infos.get("episode_id")
         st = infos.get("step")
-        self._episode_ids = np.asarray(ep) if ep is not None else np.zeros(self.num_envs, np.int64)
-        self._steps = np.asarray(st) if st is not None else np.zeros(self.num_envs, np.int64)
+        self._episode_ids[sl] = np.asarray(ep) if ep is not None else 0
+        self._steps[sl] = np.asarray(st) if st is not None else 0
 
     def _label_frames(self, obs, infos: dict) -> list[dict]:
         out = []
         if "depth" not in infos:
             raise UserError("label collection needs env.labels=true (or collect.enabled=false)")
         rgb = obs["rgb"]
-        for i in range(self.num_envs):
+        for i in range(len(rgb)):
             out.append({"rgb": np.array(rgb[i]), "depth": np.array(infos["depth"][i]),
                         "instances": np.array(infos["instances"][i]), "objects": list(infos["objects"][i]),
                         "scene": str(infos["scene"][i]), "pose": np.array(infos["pose"][i]),
@@ -626,7 +670,7 @@ class Pretrainer:
             np.zeros((0, self.num_envs), np.int8),
             "last_trajectories": self.last_trajectories,
             "restarts": {"count": self.worker_restarts, "envs": sorted(self.restarted_envs),
-                         "log": list(self.restart_log), "env_steps": self.env_steps},
+                         "log": list(self.restart_log)},
         }
         atomic_save(ckpt, self._ckpt_path())
 
@@ -661,7 +705,6 @@ class Pretrainer:
         self.worker_restarts = int(r.get("count", 0))
         self.restarted_envs = set(r.get("envs", []))
         self.restart_log = [tuple(e) for e in r.get("log", [])]
-        self.env_steps = int(r.get("env_steps", len(actions)))
         rng = ckpt["rng"]
         torch.set_rng_state(rng["torch"])
         self.np_rng.bit_generator.state = rng["numpy_gen"]
@@ -687,7 +730,7 @@ class Pretrainer:
                 obs, _, term, trunc, infos = self.envs.step(a.astype(np.int64))
                 dones = np.logical_or(term, trunc)
                 self._track_ids(infos)
-                self._observe_step(infos, dones)
+                self._observe_step(infos, dones, 0, j)
         finally:
             self._replaying = False
         self.finished = []
