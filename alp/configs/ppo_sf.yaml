@@ -2,8 +2,11 @@
 # model, no IDM, no label collection, no label buffers rendered), one epoch over one minibatch
 # per rollout, Sample Factory's conv encoder (~1.3M parameters) on frames resized from
 # 160x120 to 128x72, and a GRU 512 core. Its reward is 0, so it learns nothing useful: it is
-# for `alp bench pretrain`.
+# for `alp bench pretrain`. Like Sample Factory it overlaps simulation with inference
+# (env_groups: 2, its double-buffered sampling) and learns on both cores (learner_threads: 2).
 base: _pretrain
+env_groups: 2
+learner_threads: 2
 method: {policy: learned, pg_to_backbone: true, representation: policy}
 ppo: {epochs: 1, num_minibatches: 1}
 idm: {enabled: false}

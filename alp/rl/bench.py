@@ -17,7 +17,10 @@ PARTS = ("env", "act", "reward", "update", "collect")
 
 
 def add_bench_args(p) -> None:
-    p.add_argument("--configs", nargs="+", default=list(DEFAULT_CONFIGS), help="method configs to time")
+    p.add_argument("--configs", nargs="+", default=list(DEFAULT_CONFIGS),
+                   help="method configs to time; NAME:key=value,key=value times a variant")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="rounds over all configs (interleaved); the table gives each one's median")
     p.add_argument("--updates", type=int, default=4, help="updates per config (the first is a warm-up)")
     p.add_argument("--scale", default="cpu", choices=["smoke", "cpu", "paper"])
     p.add_argument("--out", default="runs/bench/pretrain", help="where the table and figure go")
@@ -28,8 +31,11 @@ def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
     from alp.config import load_config
     from alp.rl.trainer import Pretrainer
 
+    label = name
+    name, _, variant = name.partition(":")
+    extra = [kv for kv in variant.split(",") if kv]
     cfg = load_config(name, scale, ["log.progress=false", "collect.enabled=false", "log.checkpoint_every=0",
-                                    "log.map_every=0", *overrides])
+                                    "log.map_every=0", *overrides, *extra])
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         tr = Pretrainer(cfg, Path(d) / "run", log=False)
@@ -41,7 +47,7 @@ def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
     timed = hist[1:]
     total = sum(m["perf/seconds_total"] for m in timed)
     steps = len(timed) * tr.T * tr.num_envs
-    row = {"config": name, "scale": scale, "num_envs": tr.num_envs, "rollout": tr.T,
+    row = {"config": label, "scale": scale, "num_envs": tr.num_envs, "rollout": tr.T,
            "arch": cfg["model"]["backbone"]["arch"], "width": cfg["model"]["backbone"]["width"],
            "resolution": cfg["env"]["resolution"], "updates_timed": len(timed), "startup_s": round(startup, 1),
            "steps_per_s": round(steps / total, 1)}
@@ -58,12 +64,15 @@ def bench_pretrain(args) -> int:
     out = Path(getattr(args, "out", None) or "runs/bench/pretrain")
     overrides = getattr(args, "overrides", None) or []
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for name in configs:
-        row = bench_one(name, scale, updates, overrides)
-        rows.append(row)
-        print(f"{name:>12}: {row['steps_per_s']:7.1f} agent steps/s  " +
-              "  ".join(f"{p} {row[f'share_{p}']:.0%}" for p in PARTS), flush=True)
+    repeats = max(1, int(getattr(args, "repeats", None) or 1))
+    runs: dict[str, list[dict]] = {name: [] for name in configs}
+    for r in range(repeats):
+        for name in configs:  # interleaved, so slow drifts in the machine's load hit every config
+            row = bench_one(name, scale, updates, overrides)
+            runs[name].append(row)
+            print(f"[{r + 1}/{repeats}] {name:>12}: {row['steps_per_s']:7.1f} agent steps/s  " +
+                  "  ".join(f"{p} {row[f'share_{p}']:.0%}" for p in PARTS), flush=True)
+    rows = [_median_row(runs[name]) for name in configs]
     (out / "bench_pretrain.json").write_text(json.dumps(rows, indent=1))
     lines = ["| config | envs | backbone | steps/s | env | act | reward | update | collect | other |",
              "|---|---|---|---|---|---|---|---|---|---|"]
@@ -74,6 +83,17 @@ def bench_pretrain(args) -> int:
     _figure(rows, out / "bench_pretrain.png")
     print(f"wrote {out / 'bench_pretrain.md'} and {out / 'bench_pretrain.png'}")
     return 0
+
+
+def _median_row(rows: list[dict]) -> dict:
+    """The run with the median steps/s (its shares with it), plus every run's steps/s."""
+    import numpy as np
+
+    order = np.argsort([r["steps_per_s"] for r in rows])
+    med = dict(rows[int(order[len(rows) // 2])])
+    med["steps_per_s_runs"] = [r["steps_per_s"] for r in rows]
+    med["steps_per_s"] = float(np.median(med["steps_per_s_runs"]))
+    return med
 
 
 def _figure(rows: list[dict], path: Path) -> None:

@@ -369,11 +369,11 @@ class Pretrainer:
     def _encode(self, rgb: torch.Tensor) -> torch.Tensor | None:
         if self.random_policy:
             return None
-        self.nets.actor_critic.eval()
-        return self.nets.actor_critic.encode(rgb)
+        return self.nets.actor_critic.encode(rgb)  # in eval mode: set by _rollout and _set_first_obs
 
     def _set_first_obs(self, obs) -> None:
         s = self.storage
+        self.nets.actor_critic.eval()
         rgb = self._obs_tensor(obs)
         s.obs[0] = rgb
         s.masks[0] = 0.0
@@ -391,6 +391,9 @@ class Pretrainer:
         G = 1 it is the plain loop (act for all, step all, encode all).
         """
         s = self.storage
+        # eval mode (BatchNorm statistics) once per rollout: Module.eval() walks every
+        # submodule, ~0.2 ms, more than a small policy step's own arithmetic
+        self.nets.actor_critic.eval()
         state = s.state.clone()
         label_frames: list[dict] = []
         actions_log = np.zeros((self.T, self.num_envs), np.int8)
@@ -417,7 +420,6 @@ class Pretrainer:
             values = torch.zeros(n)
         else:
             ac = self.nets.actor_critic
-            ac.eval()
             actions, log_probs, values, state[sl] = ac.act(s.features[t, sl], s.prev_actions[t, sl], state[sl],
                                                            s.masks[t, sl])
         a_np = actions.cpu().numpy()
