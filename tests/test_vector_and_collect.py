@@ -130,3 +130,29 @@ def test_cli_collect_and_show(tmp_path):
     assert main(["collect-eval", "--split", "train", "--images-per-scene", "1", "--out", str(out)]) == 2
     assert (out / "annotations.json").read_bytes() == before
     assert main(["collect-eval", "--split", "train", "--out", str(tmp_path / "x"), "env.resolutoin=1"]) == 2
+
+
+def test_stepping_env_slices_in_turn_equals_full_steps():
+    """env_groups' double-buffered sampling: two halves sent and received in turn give
+    the same frames and infos as stepping all envs together."""
+    cfg = {"scenes": "train", "labels": False}
+    full, halves = make_vector_env(cfg, num_envs=4, seed=5), make_vector_env(cfg, num_envs=4, seed=5)
+    try:
+        full.reset()
+        halves.reset()
+        lo, hi = slice(0, 2), slice(2, 4)
+        rng = np.random.default_rng(0)
+        for _ in range(6):
+            a = rng.integers(3, size=4)
+            obs, _, _, _, info = full.step(a)
+            halves.step_send(a[lo], lo)
+            halves.step_send(a[hi], hi)
+            obs_hi, _, _, _, info_hi = halves.step_recv(hi)  # out of order on purpose
+            obs_lo, _, _, _, info_lo = halves.step_recv(lo)
+            assert np.array_equal(obs["rgb"], np.concatenate([obs_lo["rgb"], obs_hi["rgb"]]))
+            assert np.array_equal(info["pose"], np.concatenate([info_lo["pose"], info_hi["pose"]]))
+        with pytest.raises(RuntimeError, match="no step in flight"):
+            halves.step_recv(lo)
+    finally:
+        full.close()
+        halves.close()

@@ -80,6 +80,8 @@ scales:
     log: {checkpoint_every: 4, map_every: 8}
   cpu:
     num_envs: 8
+    env_groups: 2       # measured 1.3x (rnd_alp: 149 -> 194 steps/s with learner_threads 2) on 2 cores
+    learner_threads: 2  # a laptop's cores are free while the envs wait; 1 if other jobs share them
     total_frames: 100000
     model: {backbone: {arch: resnet18, width: 0.125}, hidden_size: 256}
     collect: {images_per_scene: 100, events: 20}

@@ -77,7 +77,8 @@ def bench_pretrain(args) -> int:
     lines = ["| config | envs | backbone | steps/s | env | act | reward | update | collect | other |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['config']} | {r['num_envs']} | {r['arch']} x{r['width']} | {r['steps_per_s']} | " +
+        backbone = r["arch"] if r["arch"] in ("sf_conv", "vit_b_16") else f"{r['arch']} x{r['width']}"
+        lines.append(f"| {r['config']} | {r['num_envs']} | {backbone} | {r['steps_per_s']} | " +
                      " | ".join(f"{r[f'share_{p}']:.0%}" for p in (*PARTS, "other")) + " |")
     (out / "bench_pretrain.md").write_text("\n".join(lines) + "\n")
     _figure(rows, out / "bench_pretrain.png")

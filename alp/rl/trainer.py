@@ -427,12 +427,15 @@ class Pretrainer:
         if self.frame_store is not None:
             self.frame_store.add(s.obs[t, sl].cpu().numpy(), a_np, np.arange(self.num_envs)[sl],
                                  self._episode_ids[sl], self._steps[sl])
+        t1 = time.perf_counter()
         if hasattr(self.envs, "step_send"):
             self.envs.step_send(a_np, sl)
             sent = None
         else:  # gymnasium's vector envs step all envs at once (env_groups is 1)
             sent = self.envs.step(a_np)
-        timing["act"] += time.perf_counter() - t0
+        t2 = time.perf_counter()
+        timing["act"] += t1 - t0
+        timing["env"] += t2 - t1  # sending counts as simulation time, as receiving does
         return t, actions, log_probs, values, sent
 
     def _finish_step(self, pending: tuple, sl: slice, step0: int, collect: bool, label_frames: list,
