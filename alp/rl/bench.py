@@ -102,8 +102,8 @@ def _figure(rows: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.5))
-    names = [r["config"] for r in rows]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    names = [r["config"].replace(":", "\n").replace(",", "\n") for r in rows]  # variants one setting a line
     a1.bar(names, [r["steps_per_s"] for r in rows], color="tab:blue")
     a1.set_ylabel("agent steps / s")
     a1.set_title("Stage 1 throughput")
@@ -115,6 +115,8 @@ def _figure(rows: list[dict], path: Path) -> None:
     a2.set_ylabel("share of wall time")
     a2.set_title("where the time goes")
     a2.legend(fontsize=8, loc="upper right", bbox_to_anchor=(1.3, 1))
+    for ax in (a1, a2):
+        ax.tick_params(axis="x", labelsize=7, labelrotation=45)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
