@@ -208,6 +208,8 @@ class Pretrainer:
         torch.set_num_threads(int(cfg["torch_threads"]))
         # The env workers sleep during the update, so it may use more cores than acting does.
         self.act_threads = torch.get_num_threads()
+        if int(cfg["learner_threads"]) < 0:
+            raise UserError(f"learner_threads={cfg['learner_threads']}; valid: 0 (as torch_threads) or more")
         self.learner_threads = int(cfg["learner_threads"]) or self.act_threads
         self.num_envs = int(cfg["num_envs"])
         self.T = int(cfg["ppo"]["num_steps"])
@@ -250,12 +252,13 @@ class Pretrainer:
                                            mode=norm if isinstance(norm, str) else "returns")
 
         self.env_seed = seed + 100003 * self.rank
-        self.envs = make_envs(cfg["env"], self.num_envs, self.env_seed)
         groups = int(cfg["env_groups"])
-        if groups < 1 or self.num_envs % groups or (groups > 1 and not hasattr(self.envs, "step_send")):
+        if groups < 1 or self.num_envs % groups:
+            raise UserError(f"env_groups={groups}; valid: 1, or a divisor of num_envs={self.num_envs}")
+        self.envs = make_envs(cfg["env"], self.num_envs, self.env_seed)
+        if groups > 1 and not hasattr(self.envs, "step_send"):
             self.envs.close()
-            raise UserError(f"env_groups={groups}; valid: 1, or a divisor of num_envs={self.num_envs} "
-                            "(with the worker-process vector env)")
+            raise UserError(f"env_groups={groups} needs a vector env with step_send/step_recv (DoomVectorEnv)")
         n = self.num_envs // groups
         self.env_slices = [slice(g * n, (g + 1) * n) for g in range(groups)]
         self.obs_shape = tuple(self.envs.single_observation_space["rgb"].shape)  # (H, W, 3)
