@@ -1,0 +1,182 @@
+"""``alp eval-policy``: exploration coverage of a run's policy on fixed episodes.
+
+Training-time coverage mixes the policy with the draw of scenes (each update sees other
+scenes). This replays the *same* episodes for every policy: episode i of scene s starts
+at ``eval_poses(scene, s, n, seed)[i]`` (the evaluation sets' pose sampler, with its own
+seed) with engine seed i, and the policy samples its actions with a fixed torch seed. So
+two runs, or one run's first and last policy (``--checkpoint start|final``), can be
+compared episode by episode, on the train scenes or on the unseen test scenes.
+
+Coverage is ``CoverageTracker``'s (share of reachable floor within 64 units of the
+path), as logged during training.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from alp.errors import UserError
+
+CHECKPOINTS = ("final", "start")
+
+
+def run_config(path: Path) -> dict:
+    """A run's saved config over today's defaults of its method and scale, so runs saved
+    before a key existed (e.g. ``model.core``) load with that key's default."""
+    from alp.config import load_config, merge
+
+    saved = yaml.safe_load(path.read_text())
+    try:
+        defaults = load_config(saved["name"], saved.get("scale"))
+    except Exception:  # a config file that is gone or renamed: the saved one must be complete
+        return saved
+    return merge(defaults, saved, strict=False)
+
+
+def policy_from_run(run_dir: Path, cfg: dict, checkpoint: str):
+    """The run's ActorCritic: as trained (``final``: ``checkpoint.pt``) or as initialised
+    (``start``: the trainer's seeding reproduces its initial weights). None for ``random``."""
+    from alp.rl.trainer import CHECKPOINT, build_networks
+
+    if cfg["method"]["policy"] == "random":
+        return None
+    torch.manual_seed(int(cfg["seed"]))  # as Pretrainer, right before build_networks
+    nets = build_networks(cfg)
+    if checkpoint == "final":
+        path = run_dir / CHECKPOINT
+        if not path.exists():
+            raise UserError(f"no {CHECKPOINT} in {run_dir}; valid: a run dir of `alp pretrain`")
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=False)
+            nets.actor_critic.load_state_dict(blob["models"]["actor_critic"])
+        except (KeyError, RuntimeError, EOFError, OSError) as e:
+            raise UserError(f"{path} is not a readable pretraining checkpoint: {e}") from None
+    return nets.actor_critic.eval()
+
+
+def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_per_scene: int = 2,
+                    checkpoint: str = "final", seed: int = 12345, max_steps: int | None = None,
+                    progress: bool = True) -> dict:
+    """Run the fixed episodes; returns ``{"mean", "episodes": [{scene, index, coverage}], ...}``
+    and keeps the paths for pictures under ``"trajectories"``."""
+    from alp.data.collect_eval import eval_poses
+    from alp.envs.doom_env import make_env
+    from alp.envs.scenes import resolve_scenes
+    from alp.eval.maps import CoverageTracker
+
+    run_dir = Path(run_dir)
+    if checkpoint not in CHECKPOINTS:
+        raise UserError(f"--checkpoint {checkpoint!r}; valid: {', '.join(CHECKPOINTS)}")
+    cfg_path = run_dir / "config.yaml"
+    if not cfg_path.exists():
+        raise UserError(f"no config.yaml in {run_dir}; valid: a run dir of `alp pretrain`")
+    cfg = run_config(cfg_path)
+    torch.set_num_threads(int(cfg.get("torch_threads") or 1))  # batch-1 steps: more threads only contend
+    ac = policy_from_run(run_dir, cfg, checkpoint)
+    specs = resolve_scenes(split)
+    steps = int(max_steps or cfg["env"]["max_steps"])
+    env = make_env({**cfg["env"], "scenes": split, "labels": False, "max_steps": steps})
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)  # the random policy's actions
+    episodes, trajectories = [], {}
+    total = len(specs) * episodes_per_scene
+    try:
+        with tqdm(total=total, desc=f"eval-policy {cfg.get('name')} {checkpoint} {split}", unit="ep",
+                  disable=not progress) as bar, torch.no_grad():
+            for s, spec in enumerate(specs):
+                for i, pose in enumerate(eval_poses(spec.name, s, episodes_per_scene, seed)):
+                    obs, info = env.reset(options={"scene": spec.name, "pose": pose, "engine_seed": i})
+                    tracker = CoverageTracker(spec.name)
+                    tracker.update(info["pose"])
+                    path = [info["pose"]]
+                    if ac is not None:
+                        state = ac.initial_state(1)
+                        prev, mask = torch.zeros(1, dtype=torch.long), torch.zeros(1)
+                    for _ in range(steps):
+                        if ac is None:
+                            a = int(rng.integers(3))
+                        else:
+                            feats = ac.encode(torch.from_numpy(np.ascontiguousarray(obs["rgb"]))[None])
+                            action, _, _, state = ac.act(feats, prev, state, mask)
+                            a = int(action[0])
+                            prev, mask = action + 1, torch.ones(1)
+                        obs, _, term, trunc, info = env.step(a)
+                        tracker.update(info["pose"])
+                        path.append(info["pose"])
+                        if term or trunc:
+                            break
+                    episodes.append({"scene": spec.name, "index": i, "coverage": tracker.coverage,
+                                     "steps": len(path) - 1})
+                    trajectories.setdefault(spec.name, []).append(np.stack(path))
+                    bar.update(1)
+    finally:
+        env.close()
+    cov = np.array([e["coverage"] for e in episodes])
+    return {"run": str(run_dir), "method": cfg.get("name"), "checkpoint": checkpoint, "split": split,
+            "seed": seed, "episodes_per_scene": episodes_per_scene, "max_steps": steps,
+            "mean": float(cov.mean()), "sem": float(cov.std(ddof=1) / np.sqrt(len(cov))) if len(cov) > 1 else 0.0,
+            "episodes": episodes, "trajectories": trajectories}
+
+
+def paired(a: dict, b: dict) -> dict:
+    """Mean difference a - b over the episodes both evaluated (same scene and index)."""
+    kb = {(e["scene"], e["index"]): e["coverage"] for e in b["episodes"]}
+    d = np.array([e["coverage"] - kb[(e["scene"], e["index"])] for e in a["episodes"]
+                  if (e["scene"], e["index"]) in kb])
+    if len(d) == 0:
+        raise UserError("the two evaluations share no episodes (other split, seed or episodes per scene)")
+    return {"pairs": int(len(d)), "mean_diff": float(d.mean()),
+            "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0, "a_better": int((d > 0).sum())}
+
+
+def add_commands(sub) -> None:
+    import argparse
+
+    p = sub.add_parser("eval-policy", help="coverage of a run's exploration policy on fixed episodes",
+                       description="Replay the same fixed episodes (scenes, starts, engine seeds, action seed) "
+                                   "with a pretraining run's policy and report its coverage; write JSON and a "
+                                   "trajectory map into the run dir. --against compares with another evaluation.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("run", help="run dir of `alp pretrain`")
+    p.add_argument("--split", default="train", help="train, test, or a list of wad:MAP")
+    p.add_argument("--episodes-per-scene", type=int, default=2)
+    p.add_argument("--checkpoint", default="final", choices=CHECKPOINTS,
+                   help="final: the trained policy; start: the same network as initialised")
+    p.add_argument("--seed", type=int, default=12345, help="seed of the starts and of the action sampling")
+    p.add_argument("--max-steps", type=int, default=None, help="episode length (default: the run's)")
+    p.add_argument("--against", default=None, help="an eval_policy JSON to pair with (same episodes)")
+    p.set_defaults(func=run_eval_policy)
+
+
+def run_eval_policy(args) -> int:
+    from alp.eval.maps import render_scene_maps
+
+    res = evaluate_policy(args.run, args.split, args.episodes_per_scene, args.checkpoint, args.seed,
+                          args.max_steps)
+    run = Path(args.run)
+    stem = f"eval_policy_{args.split if isinstance(args.split, str) else 'scenes'}_{args.checkpoint}"
+    trajectories = res.pop("trajectories")
+    out = run / f"{stem}.json"
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(res, indent=1))
+    os.replace(tmp, out)
+    first = dict(sorted(trajectories.items())[:6])  # a picture of the first six scenes
+    png = render_scene_maps(first, run / f"{stem}.png", trajectories=True,
+                            title=f"{res['method']} ({args.checkpoint}) on fixed {args.split} episodes")
+    print(f"alp eval-policy: {res['method']} {args.checkpoint} on {len(res['episodes'])} {args.split} episodes: "
+          f"mean coverage {res['mean']:.3f} ± {res['sem']:.3f} -> {out}, {png}")
+    if args.against:
+        try:
+            other = json.loads(Path(args.against).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise UserError(f"--against {args.against}: not a readable eval-policy JSON ({e})") from None
+        p = paired(res, other)
+        print(f"  paired vs {other.get('method')} {other.get('checkpoint')}: {p['mean_diff']:+.3f} ± {p['se']:.3f} "
+              f"over {p['pairs']} episodes ({p['a_better']} better)")
+    return 0

@@ -1,0 +1,52 @@
+"""`alp eval-policy`: fixed-episode coverage of a run's policy, on the real simulator."""
+import pytest
+import torch
+
+from alp.config import load_config
+from alp.errors import UserError
+from alp.rl.evaluate import evaluate_policy, paired, policy_from_run, run_config
+from alp.rl.trainer import Pretrainer, pretrain
+
+SCENES = "freedoom2:MAP01,freedoom2:MAP03"
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("evalpol") / "rnd_alp"
+    cfg = load_config("rnd_alp", "smoke", ["log.progress=false", "collect.enabled=false"])
+    code, _ = pretrain(cfg, out, max_updates=2, log=False)
+    assert code == 0
+    return out
+
+
+def test_start_checkpoint_is_the_trainers_initial_policy(tmp_path, smoke_run):
+    cfg = run_config(smoke_run / "config.yaml")
+    start = policy_from_run(smoke_run, cfg, "start").state_dict()
+    fresh = Pretrainer(cfg, tmp_path / "fresh", log=False)
+    try:
+        init = fresh.nets.actor_critic.state_dict()
+    finally:
+        fresh.close()
+    assert all(torch.equal(start[k], init[k]) for k in init)
+    final = policy_from_run(smoke_run, cfg, "final").state_dict()
+    assert any(not torch.equal(final[k], init[k]) for k in init), "two updates changed the weights"
+
+
+def test_fixed_episodes_are_reproducible_and_pair_up(smoke_run):
+    kw = dict(split=SCENES, episodes_per_scene=2, max_steps=40, progress=False)
+    a = evaluate_policy(smoke_run, checkpoint="final", **kw)
+    b = evaluate_policy(smoke_run, checkpoint="final", **kw)
+    assert [e["coverage"] for e in a["episodes"]] == [e["coverage"] for e in b["episodes"]]
+    assert len(a["episodes"]) == 4 and all(0 < e["coverage"] <= 1 and e["steps"] == 40 for e in a["episodes"])
+    assert {e["scene"] for e in a["episodes"]} == set(SCENES.split(","))
+    start = evaluate_policy(smoke_run, checkpoint="start", **kw)
+    # same scenes and starts: the first pose of each path is the same for both policies
+    for sa, ss in zip(a["trajectories"].values(), start["trajectories"].values()):
+        assert all((x[0] == y[0]).all() for x, y in zip(sa, ss))
+    p = paired(a, a)
+    assert p["pairs"] == 4 and p["mean_diff"] == 0.0
+
+
+def test_bad_run_dir_is_a_one_line_error(tmp_path):
+    with pytest.raises(UserError, match="no config.yaml"):
+        evaluate_policy(tmp_path, progress=False)
