@@ -83,6 +83,7 @@ def test_random_collects_labelled_frames_and_exports_repr(tmp_path):
     out = tmp_path / "run"
     blob = torch.load(out / "repr.pt", weights_only=False)
     assert blob["arch"] == "resnet18" and "conv1.weight" in blob["state_dict"]
+    assert blob["code_version"]["alp"] and "git_commit" in blob["code_version"]
     ann = json.loads((out / "dataset" / "annotations.json").read_text())
     assert 1 <= len(ann["images"]) <= 2
     frames = sorted((out / "frames").glob("chunk_*.npz"))

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
 import time
 import warnings
 from pathlib import Path
@@ -20,8 +19,8 @@ import torch
 import torch.nn as nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
-import alp
 from alp.errors import UserError
+from alp.provenance import code_version  # noqa: F401  (re-exported: results record it)
 
 # ----------------------------------------------------------------------------- init
 
@@ -235,21 +234,6 @@ def atomic_torch_save(obj, path: str | os.PathLike) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(obj, tmp)
     os.replace(tmp, path)
-
-
-def code_version() -> dict:
-    """``{"alp": version, "git_commit": sha or None, "git_dirty": bool or None}``."""
-    out = {"alp": alp.__version__, "git_commit": None, "git_dirty": None}
-    root = Path(alp.__file__).resolve().parent.parent
-    try:
-        out["git_commit"] = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                                           text=True, timeout=10, check=True).stdout.strip() or None
-        status = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                                capture_output=True, text=True, timeout=10, check=True).stdout
-        out["git_dirty"] = bool(status.strip())
-    except (OSError, subprocess.SubprocessError):
-        pass
-    return out
 
 
 class TrainingDiverged(UserError):

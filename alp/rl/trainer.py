@@ -280,6 +280,9 @@ class Pretrainer:
         self.frame_store = None
         self._stop = False
         self.history: list[dict] = []  # per-update metrics (tests, benchmarks)
+        from alp.provenance import code_version
+
+        self._code_version = code_version()  # saved in checkpoints and repr.pt
 
         obs, infos = self.envs.reset()  # workers were seeded with env_seed + i
         self._track_ids(infos)
@@ -616,8 +619,10 @@ class Pretrainer:
 
     def finish(self) -> None:
         if self.is_main:
+            from alp.provenance import code_version
+
             export_representation(self.nets.representation, self.cfg, self.run_dir / "repr.pt",
-                                  {"update": self.update, "frames": self.frames})
+                                  {"update": self.update, "frames": self.frames, "code_version": code_version()})
             if self.collector is not None:
                 self.collector.writer.close()
             if self.frame_store is not None:
@@ -677,6 +682,7 @@ class Pretrainer:
             "action_log": np.concatenate(self.action_log) if self.action_log else
             np.zeros((0, self.num_envs), np.int8),
             "last_trajectories": self.last_trajectories,
+            "code_version": self._code_version,
             "restarts": {"count": self.worker_restarts, "envs": sorted(self.restarted_envs),
                          "log": list(self.restart_log)},
         }
