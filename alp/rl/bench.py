@@ -248,9 +248,11 @@ def plot_episode_coverage(runs: dict[str, str | Path], out_png: str | Path, wind
     plt.close(fig)
 
 
-def plot_learning(run_dir: str | Path, out_png: str | Path, smooth: int = 5) -> None:
+def plot_learning(run_dir: str | Path, out_png: str | Path, smooth: int = 5,
+                  extra: tuple[tuple[str, float, str], ...] = ()) -> None:
     """IDM accuracy (against chance, 1/3) and policy entropy (against uniform, ln 3) of one
-    run, against frames."""
+    run, against frames; ``extra`` adds panels ``(tag, reference value, its label)``, e.g.
+    ``("reward/loss", math.log(511), "chance ln 511")`` for an InfoNCE loss."""
     import math
 
     import matplotlib
@@ -258,9 +260,9 @@ def plot_learning(run_dir: str | Path, out_png: str | Path, smooth: int = 5) -> 
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5))
-    for ax, tag, ref, ref_label in ((axes[0], "idm/accuracy", 1 / 3, "chance 1/3"),
-                                    (axes[1], "ppo/entropy", math.log(3), "uniform ln 3")):
+    panels = (("idm/accuracy", 1 / 3, "chance 1/3"), ("ppo/entropy", math.log(3), "uniform ln 3"), *extra)
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.5))
+    for ax, (tag, ref, ref_label) in zip(axes, panels):
         x, y = read_scalars(run_dir, tag)
         if y:
             k = max(1, min(smooth, len(y)))
@@ -271,7 +273,8 @@ def plot_learning(run_dir: str | Path, out_png: str | Path, smooth: int = 5) -> 
         ax.set_xlabel("agent steps")
         ax.set_ylabel(tag)
         ax.legend(fontsize=8)
-    axes[1].ticklabel_format(axis="y", useOffset=False)
+    for ax in axes[1:]:
+        ax.ticklabel_format(axis="y", useOffset=False)
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)
     plt.close(fig)
