@@ -4,8 +4,8 @@ A reward model either owns a backbone (``reward.encoder=own``: the ``rnd``/``crl
 baselines, a separate network trained only by the reward loss), reads the policy
 backbone's detached features (``policy``: ``rnd_alp``, the reward loss trains only its
 heads, so ``M_repr`` gets gradient from PPO and IDM alone), or trains the shared backbone
-too (``shared``: ``crl_alp``, whose InfoNCE is a representation objective like IDM; on
-detached features of a policy backbone the contrastive heads stayed at chance). Rewards
+too (``shared``: ``crl_alp``, whose InfoNCE is a representation objective like IDM, so
+every objective trains the same backbone as the paper has it). Rewards
 are the novelty of the frame an action leads to, r_t = r(o_{t+1}).
 """
 from __future__ import annotations
