@@ -14,8 +14,7 @@ import sys
 COMMAND_MODULES = [
     "alp.envs.commands",        # collect-eval, show, show-map
     "alp.bench",                # bench env|pretrain|finetune
-    "alp.rl.commands",          # pretrain
-    "alp.rl.evaluate",          # eval-policy
+    "alp.rl.commands",          # pretrain, eval-policy
     "alp.downstream.commands",  # finetune, evaluate, show-predictions
     "alp.pipeline",             # smoke (the README's main job)
 ]

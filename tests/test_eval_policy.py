@@ -50,3 +50,12 @@ def test_fixed_episodes_are_reproducible_and_pair_up(smoke_run):
 def test_bad_run_dir_is_a_one_line_error(tmp_path):
     with pytest.raises(UserError, match="no config.yaml"):
         evaluate_policy(tmp_path, progress=False)
+
+
+def test_episodes_with_other_starts_do_not_pair(smoke_run):
+    """Starts depend on a scene's place in the list: MAP03 alone is not MAP03 second."""
+    kw = dict(episodes_per_scene=1, max_steps=5, progress=False)
+    both = evaluate_policy(smoke_run, split=SCENES, **kw)
+    alone = evaluate_policy(smoke_run, split="freedoom2:MAP03", **kw)
+    with pytest.raises(UserError, match="share no episodes"):
+        paired(alone, both)

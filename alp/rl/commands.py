@@ -1,4 +1,5 @@
-"""``alp pretrain``: Stage 1 for one method config (single process, or one rank under torchrun)."""
+"""``alp pretrain`` (Stage 1 for one method config; single process, or one rank under torchrun)
+and ``alp eval-policy`` (coverage of a run's policy on fixed episodes)."""
 from __future__ import annotations
 
 import argparse
@@ -20,6 +21,7 @@ def add_commands(sub) -> None:
                    help="stop after this many updates (the schedules still span the full run)")
     add_scale_args(p)
     p.set_defaults(func=run_pretrain)
+    add_eval_policy(sub)
 
 
 def run_pretrain(args) -> int:
@@ -34,3 +36,55 @@ def run_pretrain(args) -> int:
         print(f"alp pretrain: {cfg['name']} ({args.scale}) update {trainer.update}/{trainer.num_updates}, "
               f"{trainer.frames} frames -> {out / what}")
     return code
+
+
+def add_eval_policy(sub) -> None:
+    from alp.rl.evaluate import CHECKPOINTS
+
+    p = sub.add_parser("eval-policy", help="coverage of a run's exploration policy on fixed episodes",
+                       description="Replay the same fixed episodes (scenes, starts, engine seeds, action seed) "
+                                   "with a pretraining run's policy and report its coverage; write JSON and a "
+                                   "trajectory map into the run dir. --against compares with another evaluation.",
+                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("run", help="run dir of `alp pretrain`")
+    p.add_argument("--split", default="train", help="train, test, or a list of wad:MAP")
+    p.add_argument("--episodes-per-scene", type=int, default=2)
+    p.add_argument("--checkpoint", default="final", choices=CHECKPOINTS,
+                   help="final: the trained policy; start: the same network as initialised")
+    p.add_argument("--seed", type=int, default=12345, help="seed of the starts and of the action sampling")
+    p.add_argument("--max-steps", type=int, default=None, help="episode length (default: the run's)")
+    p.add_argument("--against", default=None, help="an eval_policy JSON to pair with (same episodes)")
+    p.set_defaults(func=run_eval_policy)
+
+
+def run_eval_policy(args) -> int:
+    import json
+    import os
+
+    from alp.errors import UserError
+    from alp.eval.maps import render_scene_maps
+    from alp.rl.evaluate import evaluate_policy, paired
+
+    res = evaluate_policy(args.run, args.split, args.episodes_per_scene, args.checkpoint, args.seed,
+                          args.max_steps)
+    run = Path(args.run)
+    stem = f"eval_policy_{args.split if args.split in ('train', 'test') else 'scenes'}_{args.checkpoint}"
+    trajectories = res.pop("trajectories")
+    out = run / f"{stem}.json"
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(res, indent=1))
+    os.replace(tmp, out)
+    first = dict(sorted(trajectories.items())[:6])  # a picture of the first six scenes
+    png = render_scene_maps(first, run / f"{stem}.png", trajectories=True,
+                            title=f"{res['method']} ({args.checkpoint}) on fixed {args.split} episodes")
+    print(f"alp eval-policy: {res['method']} {args.checkpoint} on {len(res['episodes'])} {args.split} episodes: "
+          f"mean coverage {res['mean']:.3f} ± {res['sem']:.3f} -> {out}, {png}")
+    if args.against:
+        try:
+            other = json.loads(Path(args.against).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise UserError(f"--against {args.against}: not a readable eval-policy JSON ({e})") from None
+        p = paired(res, other)
+        print(f"  paired vs {other.get('method')} {other.get('checkpoint')}: {p['mean_diff']:+.3f} ± {p['se']:.3f} "
+              f"over {p['pairs']} episodes ({p['a_better']} better)")
+    return 0

@@ -12,7 +12,6 @@ path), as logged during training.
 """
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -111,8 +110,8 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
                         path.append(info["pose"])
                         if term or trunc:
                             break
-                    episodes.append({"scene": spec.name, "index": i, "coverage": tracker.coverage,
-                                     "steps": len(path) - 1})
+                    episodes.append({"scene": spec.name, "index": i, "start": [float(v) for v in path[0]],
+                                     "coverage": tracker.coverage, "steps": len(path) - 1})
                     trajectories.setdefault(spec.name, []).append(np.stack(path))
                     bar.update(1)
     finally:
@@ -125,58 +124,13 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
 
 
 def paired(a: dict, b: dict) -> dict:
-    """Mean difference a - b over the episodes both evaluated (same scene and index)."""
-    kb = {(e["scene"], e["index"]): e["coverage"] for e in b["episodes"]}
-    d = np.array([e["coverage"] - kb[(e["scene"], e["index"])] for e in a["episodes"]
-                  if (e["scene"], e["index"]) in kb])
+    """Mean difference a - b over the episodes both evaluated (same scene, index and start)."""
+    def key(e):
+        return e["scene"], e["index"], tuple(e.get("start", ()))
+
+    kb = {key(e): e["coverage"] for e in b["episodes"]}
+    d = np.array([e["coverage"] - kb[key(e)] for e in a["episodes"] if key(e) in kb])
     if len(d) == 0:
         raise UserError("the two evaluations share no episodes (other split, seed or episodes per scene)")
     return {"pairs": int(len(d)), "mean_diff": float(d.mean()),
             "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else 0.0, "a_better": int((d > 0).sum())}
-
-
-def add_commands(sub) -> None:
-    import argparse
-
-    p = sub.add_parser("eval-policy", help="coverage of a run's exploration policy on fixed episodes",
-                       description="Replay the same fixed episodes (scenes, starts, engine seeds, action seed) "
-                                   "with a pretraining run's policy and report its coverage; write JSON and a "
-                                   "trajectory map into the run dir. --against compares with another evaluation.",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("run", help="run dir of `alp pretrain`")
-    p.add_argument("--split", default="train", help="train, test, or a list of wad:MAP")
-    p.add_argument("--episodes-per-scene", type=int, default=2)
-    p.add_argument("--checkpoint", default="final", choices=CHECKPOINTS,
-                   help="final: the trained policy; start: the same network as initialised")
-    p.add_argument("--seed", type=int, default=12345, help="seed of the starts and of the action sampling")
-    p.add_argument("--max-steps", type=int, default=None, help="episode length (default: the run's)")
-    p.add_argument("--against", default=None, help="an eval_policy JSON to pair with (same episodes)")
-    p.set_defaults(func=run_eval_policy)
-
-
-def run_eval_policy(args) -> int:
-    from alp.eval.maps import render_scene_maps
-
-    res = evaluate_policy(args.run, args.split, args.episodes_per_scene, args.checkpoint, args.seed,
-                          args.max_steps)
-    run = Path(args.run)
-    stem = f"eval_policy_{args.split if isinstance(args.split, str) else 'scenes'}_{args.checkpoint}"
-    trajectories = res.pop("trajectories")
-    out = run / f"{stem}.json"
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(res, indent=1))
-    os.replace(tmp, out)
-    first = dict(sorted(trajectories.items())[:6])  # a picture of the first six scenes
-    png = render_scene_maps(first, run / f"{stem}.png", trajectories=True,
-                            title=f"{res['method']} ({args.checkpoint}) on fixed {args.split} episodes")
-    print(f"alp eval-policy: {res['method']} {args.checkpoint} on {len(res['episodes'])} {args.split} episodes: "
-          f"mean coverage {res['mean']:.3f} ± {res['sem']:.3f} -> {out}, {png}")
-    if args.against:
-        try:
-            other = json.loads(Path(args.against).read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise UserError(f"--against {args.against}: not a readable eval-policy JSON ({e})") from None
-        p = paired(res, other)
-        print(f"  paired vs {other.get('method')} {other.get('checkpoint')}: {p['mean_diff']:+.3f} ± {p['se']:.3f} "
-              f"over {p['pairs']} episodes ({p['a_better']} better)")
-    return 0
