@@ -156,3 +156,23 @@ def test_episode_log_pairs_runs_by_env_and_scene(tmp_path):
     assert s["episodes"] == 8 and s["frames"] == 256
     p = paired_coverage(tmp_path / "rnd_alp", tmp_path / "random")
     assert p["pairs"] == 8 and p["same_scene"] == 8
+
+
+def test_ppo_sf_runs_gru_conv_encoder_on_resized_frames_in_two_env_groups(tmp_path):
+    """The Sample-Factory-shaped throughput config: 128x72 frames resized in the workers,
+    conv encoder, GRU state [N, 1, 512], two env groups stepped in turn."""
+    from alp.rl.trainer import Pretrainer
+
+    tr = Pretrainer(_cfg("ppo_sf", "log.checkpoint_every=0"), tmp_path / "run", log=False)
+    try:
+        assert tr.envs.single_observation_space["rgb"].shape == (72, 128, 3)
+        assert tr.nets.actor_critic.core_type == "gru" and tr.storage.state.shape == (2, 1, 512)
+        assert len(tr.env_slices) == 2
+        before = {k: v.clone() for k, v in tr.nets.actor_critic.state_dict().items()}
+        m = [tr.train_update() for _ in range(2)][-1]
+        assert np.isfinite(m["ppo/total_loss"]) and tr.storage.obs.shape[2:] == (72, 128, 3)
+        after = tr.nets.actor_critic.state_dict()
+        assert any(not torch.equal(before[k], after[k]) for k in before)
+        assert tr.action_log[-1].shape == (32, 2)
+    finally:
+        tr.close()
