@@ -13,6 +13,7 @@ from alp.errors import UserError
 PROTOCOL_COUNTS = {  # shared/protocol.md: (train, test)
     "barrel": (132, 61), "column": (157, 70), "tree": (192, 121),
     "lamp": (325, 129), "corpse": (237, 151), "medkit": (638, 123),
+    "zombie": (1055, 362), "imp": (770, 187),  # protocol v2
 }
 
 

@@ -1,4 +1,4 @@
-"""The protocol's six categories and the Doom thing classes that make each one."""
+"""The protocol's eight categories (version 2) and the Doom thing classes that make each one."""
 from __future__ import annotations
 
 # (COCO category id, name, thing classes), as fixed by shared/protocol.md.
@@ -12,6 +12,9 @@ CATEGORY_TABLE: list[tuple[int, str, tuple[str, ...]]] = [
     (5, "corpse", ("DeadMarine", "GibbedMarine", "GibbedMarineExtra", "DeadZombieMan", "DeadShotgunGuy",
                    "DeadDoomImp", "DeadDemon", "Gibs")),
     (6, "medkit", ("Medikit", "Stimpack")),
+    # Protocol v2: the monsters, frozen where they spawn (prepare.py, vizdoom_game.py).
+    (7, "zombie", ("Zombieman", "ShotgunGuy", "ChaingunGuy")),
+    (8, "imp", ("DoomImp",)),
 ]
 
 CATEGORY_NAMES: dict[int, str] = {cid: name for cid, name, _ in CATEGORY_TABLE}

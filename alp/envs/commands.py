@@ -11,14 +11,24 @@ def _collect_eval(args) -> int:
     from alp.config import load_config, save_config
     from alp.data.collect_eval import collect_eval
 
+    from alp.envs.scenes import SPLITS, resolve_scenes
+
+    if (args.split is None) == (args.scenes is None):
+        raise UserError("give exactly one of --split train|test and --scenes LIST (a split name or wad:MAP,...)")
+    scenes = args.scenes if args.scenes is not None else args.split
+    split = scenes if scenes in SPLITS else "scenes"
     cfg = load_config(args.config, args.scale, args.overrides)
-    n = args.images_per_scene if args.images_per_scene is not None else cfg["images_per_scene"][args.split]
+    # The scenes actually collected, resolved: the saved config must say what was used.
+    names = [s.name for s in resolve_scenes(scenes)]
+    n = args.images_per_scene if args.images_per_scene is not None else \
+        cfg["images_per_scene"]["test" if split == "test" else "train"]
     if n < 1:
         raise UserError(f"--images-per-scene must be at least 1, got {n}")
-    out = Path(args.out or f"data/eval/{args.split}")
-    cfg.update(split=args.split, images_per_scene_used=n)
-    path = collect_eval(cfg["env"], args.split, n, out, seed=int(cfg["seed"]), resume=args.resume,
-                        info={"description": f"alp evaluation set, {args.split} split", "config": cfg})
+    out = Path(args.out or f"data/eval/{split}")
+    cfg["env"]["scenes"] = scenes if scenes in SPLITS else names
+    cfg.update(split=split, scenes_used=names, images_per_scene_used=n)
+    path = collect_eval(cfg["env"], names, n, out, seed=int(cfg["seed"]), resume=args.resume,
+                        info={"description": f"alp evaluation set, {split} ({len(names)} maps)", "config": cfg})
     save_config(cfg, path / "config.yaml")
     print(f"dataset written: {path} ({n} images per scene)")
     if args.show:
@@ -60,7 +70,7 @@ def _show_map(args) -> int:
     from alp.eval.maps import render_scene_maps
     from alp.envs.geometry import load_geometry
 
-    specs = resolve_scenes(args.scenes)
+    specs = resolve_scenes(args.scenes_pos if args.scenes is None else args.scenes)
     poses = {}
     for s in specs:
         geo = load_geometry(s.name)
@@ -71,11 +81,55 @@ def _show_map(args) -> int:
     return 0
 
 
+def add_scenes_arg(p: argparse.ArgumentParser, what: str = "maps to use") -> None:
+    p.add_argument("--scenes", default=None, metavar="LIST",
+                   help=f"{what}: a split name (train, test) or comma-separated wad:MAP, e.g. freedoom1:E1M1,E1M2")
+
+
+def _scenes_stats(args) -> int:
+    import json
+
+    from alp.envs.scene_stats import cumulative_shares, format_table, render_before_after, scene_stats
+    from alp.envs.scenes import SPLITS, resolve_scenes
+
+    scenes = args.scenes if args.scenes is not None else args.scenes_pos
+    names = [s.name for s in resolve_scenes(scenes)]
+    rows = [scene_stats(s) for s in names]
+    label = scenes if scenes in SPLITS else "total"
+    print(format_table(rows, label))
+    if args.by_obstacle:
+        print("\nshare of labelled things on reachable floor as each obstacle kind is handled in turn:")
+        for what, share in cumulative_shares(names):
+            print(f"  {what}: {100 * share:.1f} %")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    if args.figure:
+        print(f"picture: {render_before_after(names[:4], args.figure)}")
+    tot, reach = sum(r["things"] for r in rows), sum(r["reachable_after"] for r in rows)
+    print(f"{label}: {len(rows)} maps, {reach}/{tot} labelled things on reachable floor "
+          f"({100 * reach / max(tot, 1):.1f} %)")
+    return 0
+
+
 def add_commands(sub: argparse._SubParsersAction) -> None:
     from alp.cli import add_scale_args
 
+    p = sub.add_parser("scenes", help="scene sets and what the prepared maps change (`alp scenes stats train`)")
+    ssub = p.add_subparsers(dest="scenes_command", metavar="SUBCOMMAND", required=True)
+    q = ssub.add_parser("stats", help="per map and split: reachable floor before/after preparation, labelled "
+                                      "things on it, doors opened, lifts and teleports handled")
+    q.add_argument("scenes_pos", nargs="?", default="train", metavar="SCENES",
+                   help="train, test, or comma-separated wad:MAP (default train)")
+    add_scenes_arg(q, "the same as SCENES")
+    q.add_argument("--by-obstacle", action="store_true", help="also the share as each obstacle kind is handled")
+    q.add_argument("--figure", default=None, metavar="PNG", help="top-down maps of the first 4 maps, before/after")
+    q.add_argument("--json", default=None, metavar="PATH", help="also write the per-map rows as JSON")
+    q.set_defaults(func=_scenes_stats)
+
     p = sub.add_parser("collect-eval", help="collect an evaluation set (Train/Test Split) as a COCO dataset")
-    p.add_argument("--split", choices=["train", "test"], required=True)
+    p.add_argument("--split", choices=["train", "test"], default=None, help="the protocol's Train or Test Split")
+    add_scenes_arg(p, "maps to collect instead of --split")
     p.add_argument("--images-per-scene", type=int, default=None, help="default: the config's value for the scale")
     p.add_argument("--out", default=None, help="output dir (default data/eval/SPLIT)")
     p.add_argument("--config", default="collect_eval")
@@ -91,7 +145,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_show_cmd)
 
     p = sub.add_parser("show-map", help="top-down map of scenes with random reachable start poses")
-    p.add_argument("scenes", help="split name or comma-separated wad:MAP list")
+    p.add_argument("scenes_pos", nargs="?", default="train", metavar="SCENES",
+                   help="split name or comma-separated wad:MAP list (default train)")
+    add_scenes_arg(p, "the same as SCENES")
     p.add_argument("--samples", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="out/maps.png")

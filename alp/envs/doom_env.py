@@ -29,7 +29,7 @@ from PIL import Image
 from alp.envs.geometry import load_geometry
 from alp.envs.labels import MIN_BOX_SIDE, MIN_FILL, depth_metres, instance_labels
 from alp.envs.scenes import resolve_scenes
-from alp.envs.vizdoom_game import make_game
+from alp.envs.vizdoom_game import make_game, new_episode
 
 FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
 ACTION_NAMES = ("forward", "left", "right")
@@ -126,6 +126,7 @@ class DoomEnv(gym.Env):
         self.action_space = gym.spaces.Discrete(3)
         self._game: vzd.DoomGame | None = None
         self._map: str | None = None
+        self._wad: str | None = None
         self._episode = -1
         self._seed: int | None = None
         self._gv_all = (vzd.GameVariable.POSITION_X, vzd.GameVariable.POSITION_Y, vzd.GameVariable.POSITION_Z,
@@ -135,19 +136,18 @@ class DoomEnv(gym.Env):
 
     # ---- engine ---------------------------------------------------------------------
     def _ensure_game(self, spec, engine_seed: int) -> None:
+        if self._game is not None and self._wad != spec.wad_path:
+            self.close()  # one engine holds one (prepared) WAD; another WAD needs a new engine
         if self._game is None:
             self._game = make_game(spec, self.resolution, depth=self.labels, labels=self.labels, info=False)
-            self._map = None
+            self._map, self._wad = None, spec.wad_path
         if self._map != spec.name:
             self._game.set_doom_map(spec.map)
             self._map = spec.name
         # The engine's own RNG drives flickering lights and sprite animation: seed it per
         # episode so a frame depends only on our seeds, not on the process's history.
         self._game.set_seed(int(engine_seed) % (2**31))
-        self._game.new_episode()
-        # Invulnerable: damaging floors (nukage) would otherwise kill the player in long
-        # runs. A new episode clears cheats, so this is sent every time.
-        self._game.send_game_command("god")
+        new_episode(self._game)  # invulnerable player, frozen monsters
         self._game.make_action([0, 0], FREEZE_TICS)
 
     def _engine_angle(self) -> float:
@@ -216,7 +216,11 @@ class DoomEnv(gym.Env):
             self._sector = self.geometry.last_sector
             self._pose[:2] = (x, y)
             self._warp(x, y)
-            self._game.make_action([0, 0], 1)
+            if self.geometry.last_teleport is not None:  # crossed a teleport line
+                self._pose[2] = self.geometry.last_teleport[2]
+                self._set_heading(self._pose[2])
+            else:
+                self._game.make_action([0, 0], 1)
         elif a in (TURN_LEFT, TURN_RIGHT):
             sign = 1.0 if a == TURN_LEFT else -1.0
             self._pose[2] = (self._pose[2] + sign * self.turn_degrees) % 360.0

@@ -9,9 +9,13 @@ How reachability is decided (written down in docs/environment.md too):
   * two sectors are linked across a two-sided, non-blocking line when the step up is
     at most 24 and the opening (lowest ceiling minus highest floor) is at least 56;
     dropping down is always allowed, so links are directed;
+  * the map is the prepared copy (``prepare.py``): doors stand open and stairs are built.
+    A sector that a lift or floor mover moves is *multi-height*: the player may stand
+    in it at any of its heights (as shipped, or where the special moves it), so a link
+    exists when some pair of heights on the two sides satisfies the rule above;
+  * a teleport line links the sector in front of it to its destination's sector;
   * the reachable sectors are those linked, by a directed search, from the sector of
-    the map's player start; closed doors (ceiling == floor) and lifts are therefore
-    walls, as the agent has no "use" action;
+    the map's player start;
   * a position is free when its box touches no line that would block the player at
     that floor height (one-sided, blocking, too high a step or too low an opening).
 The free, reachable positions are rasterised on a grid of ``cell`` units; random
@@ -31,7 +35,7 @@ import numpy as np
 PLAYER_RADIUS = 16.0
 PLAYER_HEIGHT = 56.0
 MAX_STEP = 24.0
-GEOMETRY_VERSION = 5
+GEOMETRY_VERSION = 6
 
 # Solid decorations block the player like walls (Doom's thing radius, map units): a start
 # or step into one would put the player inside it, and the engine then stands it on top
@@ -46,6 +50,8 @@ SOLID_THING_RADIUS = {
         "TechLamp", "TechLamp2", "HeadCandles", "HeadOnAStick", "HeadsOnAStick", "LiveStick", "DeadStick",
         "BloodyTwitch", "HangBNoBrain", "HangNoGuts", "HangTLookingDown", "HangTLookingUp", "HangTNoBrain",
         "HangTSkull", "Meat2", "Meat3", "Meat4", "Meat5", "BossBrain")},
+    # The protocol's frozen monsters are solid too (Doom's radius 20).
+    **{n: 20 for n in ("Zombieman", "ShotgunGuy", "ChaingunGuy", "DoomImp")},
 }
 
 
@@ -71,6 +77,10 @@ class MapGeometry:
       reachable: [S] bool.
       grid_origin, cell, free: the free reachable grid, free[iy, ix] for the cell whose
         centre is origin + (ix + 0.5, iy + 0.5) * cell.
+      movers: {sector: (floor heights)} of multi-height sectors (lifts, floor movers).
+      teleports: [T, 7] (x1, y1, x2, y2, dest_x, dest_y, dest_angle) of teleport lines;
+        crossing one from its front (right-hand) side moves the player to the destination.
+      counts: what the preparation handled (doors, stairs, movers, teleports, ...).
     """
 
     scene: str
@@ -87,6 +97,13 @@ class MapGeometry:
     grid_origin: tuple[float, float] = (0.0, 0.0)
     cell: float = 16.0
     free: np.ndarray | None = None
+    movers: dict = dataclasses.field(default_factory=dict)
+    teleports: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 7)))
+    counts: dict = dataclasses.field(default_factory=dict)
+
+    def heights(self, sector: int) -> tuple[float, ...]:
+        """The floor heights a player may stand at in ``sector`` (one unless it moves)."""
+        return tuple(self.movers.get(int(sector), (float(self.floors[sector]),)))
 
     # ---- queries -------------------------------------------------------------------
     @property
@@ -213,37 +230,71 @@ class MapGeometry:
         if getattr(self, "_bk", None) is None:
             bk: dict = {}
             B, r = self.BUCKET, PLAYER_RADIUS + 1.0
+
+            def add(x0, y0, x1, y1, item):
+                for bx in range(int((x0 - r) // B), int((x1 + r) // B) + 1):
+                    for by in range(int((y0 - r) // B), int((y1 + r) // B) + 1):
+                        bk.setdefault((bx, by), []).append(item)
+
             for k, (x1, y1, x2, y2) in enumerate(self.seg.tolist()):
-                for bx in range(int((min(x1, x2) - r) // B), int((max(x1, x2) + r) // B) + 1):
-                    for by in range(int((min(y1, y2) - r) // B), int((max(y1, y2) + r) // B) + 1):
-                        bk.setdefault((bx, by), []).append(k)
+                add(min(x1, x2), min(y1, y2), max(x1, x2), max(y1, y2), k)
             for k, (tx, ty, tr) in enumerate(self.things.tolist()):
-                for bx in range(int((tx - tr - r) // B), int((tx + tr + r) // B) + 1):
-                    for by in range(int((ty - tr - r) // B), int((ty + tr + r) // B) + 1):
-                        bk.setdefault((bx, by), []).append(-1 - k)  # negative: a thing
+                add(tx - tr, ty - tr, tx + tr, ty + tr, -1 - k)  # negative: a thing
             self._bk = bk
+            self._tbk: dict = {}
+            for k, (x1, y1, x2, y2, *_d) in enumerate(self.teleports.tolist()):
+                for bx in range(int(min(x1, x2) // B) - 1, int(max(x1, x2) // B) + 2):
+                    for by in range(int(min(y1, y2) // B) - 1, int(max(y1, y2) // B) + 2):
+                        self._tbk.setdefault((bx, by), []).append(k)
+            self._teleports_py = [tuple(t) for t in self.teleports.tolist()]
             self._things_py = [tuple(t) for t in self.things.tolist()]
             # Python floats: numpy scalars are several times slower in the loop below.
             self._floors_py, self._ceils_py = self.floors.tolist(), self.ceilings.tolist()
-            # Per-line tuples for the pure-Python hot loop below.
-            self._lines_py = [(x1, y1, x2, y2, int(f), int(b), bool(bl)) for (x1, y1, x2, y2), f, b, bl in
+            self._heights_py = [self.heights(i) for i in range(len(self.floors))]
+            # Per-line tuples for the pure-Python hot loop below; the last entry says
+            # whether a side is multi-height (the slow, any-pair-of-heights test).
+            mv = set(self.movers)
+            self._lines_py = [(x1, y1, x2, y2, int(f), int(b), bool(bl), int(f) in mv or int(b) in mv)
+                              for (x1, y1, x2, y2), f, b, bl in
                               zip(self.seg.tolist(), self.front.tolist(), self.back.tolist(), self.blocking.tolist())]
         return self._bk
+
+    def _passable(self, f: int, b: int, cur: int) -> bool:
+        """Can a player in sector ``cur`` have its box over the two-sided line (f, b)?
+
+        Some choice of heights (the player's in ``cur``, each side's floor) must leave
+        the step up at most MAX_STEP and the headroom at least PLAYER_HEIGHT, Doom's rule
+        for one height per sector; a multi-height sector offers each of its heights.
+        """
+        hs = self._heights_py
+        low_ceil = min(self._ceils_py[f], self._ceils_py[b])
+        for z in hs[cur] if cur >= 0 else (0.0,):
+            for hf in ((z,) if f == cur else hs[f]):
+                for hb in ((z,) if b == cur else hs[b]):
+                    top = max(hf, hb)
+                    if low_ceil - top >= PLAYER_HEIGHT and top - z <= MAX_STEP and low_ceil - z >= PLAYER_HEIGHT:
+                        return True
+        return False
 
     def move(self, x: float, y: float, heading_deg: float, distance: float, sector: int | None = None,
              step: float = 4.0) -> tuple[float, float, bool]:
         """Slide-free straight move: returns (x', y', blocked).
 
         Advances in ``step``-unit increments (under half the 32-unit box, so the box
-        touches every line the path crosses at some increment) and stops at the last free position, as the engine stops the player.
-        ``last_sector`` is set to the sector of the returned position. The floor height used for steps is that of the sector the player is in, updated
-        as the path crosses two-sided lines. This runs every forward step, so it is
-        plain Python over the few lines in nearby buckets rather than numpy over the map
-        (numpy's per-call overhead was most of an env step).
+        touches every line the path crosses at some increment) and stops at the last
+        free position, as the engine stops the player. The floor height used for steps is
+        that of the sector the player is in, updated as the path crosses two-sided lines.
+        Crossing a teleport line from its front side ends the move at its destination,
+        facing the destination's angle, as the engine would. Afterwards ``last_sector``
+        is the sector of the returned position and ``last_teleport`` the destination
+        (x, y, angle) or None. This runs every forward step, so it is plain Python over
+        the few lines in nearby buckets rather than numpy over the map (numpy's per-call
+        overhead was most of an env step).
         """
         import math
 
         bk = self._buckets()
+        self.last_teleport = None
         if sector is None:
             sector = int(self.sector_at(x, y)[0])
         h = math.radians(heading_deg)
@@ -251,9 +302,11 @@ class MapGeometry:
         ex, ey = x + distance * c, y + distance * s_
         B = self.BUCKET
         cand: set = set()
+        tcand: set = set()
         for bx in range(int(min(x, ex) // B), int(max(x, ex) // B) + 1):
             for by in range(int(min(y, ey) // B), int(max(y, ey) // B) + 1):
                 cand.update(bk.get((bx, by), ()))
+                tcand.update(self._tbk.get((bx, by), ()))
         r = PLAYER_RADIUS
         # Only what the swept box can touch; in open space this leaves nothing to test.
         sx0, sx1 = min(x, ex) - r, max(x, ex) + r
@@ -262,6 +315,7 @@ class MapGeometry:
                  if min(ln[0], ln[2]) < sx1 and max(ln[0], ln[2]) > sx0 and min(ln[1], ln[3]) < sy1
                  and max(ln[1], ln[3]) > sy0]
         things = [self._things_py[-1 - k] for k in cand if k < 0]
+        teleports = [self._teleports_py[k] for k in tcand]
         floors, ceils = self._floors_py, self._ceils_py
         n = max(1, int(math.ceil(distance / step)))
         px, py, sec = x, y, sector
@@ -271,16 +325,13 @@ class MapGeometry:
             z = floors[sec] if sec >= 0 else 0.0
             new_sec = sec
             blocked = False
-            for (x1, y1, x2, y2, f, b, bl) in lines:
+            for (x1, y1, x2, y2, f, b, bl, multi) in lines:
                 dx, dy = x2 - x1, y2 - y1
                 # Did the centre cross this line on the way (to track the sector)?
                 s0 = dx * (py - y1) - dy * (px - x1)
                 s1 = dx * (qy - y1) - dy * (qx - x1)
-                if b >= 0 and (s0 > 0) != (s1 > 0) and s1 != 0:
-                    a0 = (qx - px) * (y1 - py) - (qy - py) * (x1 - px)
-                    a1 = (qx - px) * (y2 - py) - (qy - py) * (x2 - px)
-                    if (a0 > 0) != (a1 > 0):
-                        new_sec = b if new_sec == f else f
+                if b >= 0 and (s0 > 0) != (s1 > 0) and s1 != 0 and _segments_cross(px, py, qx, qy, x1, y1, x2, y2):
+                    new_sec = b if new_sec == f else f
                 # Does the box touch it (P_BoxOnLineSide)?
                 if min(x1, x2) >= qx + r or max(x1, x2) <= qx - r or min(y1, y2) >= qy + r or max(y1, y2) <= qy - r:
                     continue
@@ -294,6 +345,11 @@ class MapGeometry:
                 if b < 0 or bl:
                     blocked = True
                     break
+                if multi:
+                    if not self._passable(f, b, sec):
+                        blocked = True
+                        break
+                    continue
                 top_floor = max(floors[f], floors[b])
                 low_ceil = min(ceils[f], ceils[b])
                 if low_ceil - top_floor < PLAYER_HEIGHT or top_floor - z > MAX_STEP or low_ceil - z < PLAYER_HEIGHT:
@@ -306,9 +362,23 @@ class MapGeometry:
             if blocked:
                 self.last_sector = sec
                 return float(px), float(py), True
+            for (x1, y1, x2, y2, dx_, dy_, da) in teleports:
+                # Doom teleports only a crossing from the front (right-hand) side.
+                s0 = (x2 - x1) * (py - y1) - (y2 - y1) * (px - x1)
+                s1 = (x2 - x1) * (qy - y1) - (y2 - y1) * (qx - x1)
+                if s0 < 0 <= s1 and _segments_cross(px, py, qx, qy, x1, y1, x2, y2) and self._dest_free(dx_, dy_):
+                    self.last_sector = int(self.sector_at(dx_, dy_)[0])
+                    self.last_teleport = (float(dx_), float(dy_), float(da) % 360.0)
+                    return float(dx_), float(dy_), False
             px, py, sec = qx, qy, new_sec
         self.last_sector = sec
         return float(px), float(py), False
+
+    def _dest_free(self, x: float, y: float) -> bool:
+        cache = self.__dict__.setdefault("_dest_ok", {})
+        if (x, y) not in cache:
+            cache[(x, y)] = bool(self.is_free(x, y)[0])
+        return cache[(x, y)]
 
     def floor_at(self, x: float, y: float) -> float:
         s = self.sector_at(x, y)[0]
@@ -322,13 +392,20 @@ class MapGeometry:
             if self.blocking[k]:
                 continue
             a, b = int(self.front[k]), int(self.back[k])
-            opening = min(self.ceilings[a], self.ceilings[b]) - max(self.floors[a], self.floors[b])
-            if opening < PLAYER_HEIGHT:
-                continue
-            if self.floors[b] - self.floors[a] <= MAX_STEP:
-                links[a].append(b)
-            if self.floors[a] - self.floors[b] <= MAX_STEP:
-                links[b].append(a)
+            low_ceil = min(self.ceilings[a], self.ceilings[b])
+            for u, v in ((a, b), (b, a)):
+                # Some height in u to some height in v: a step up of at most MAX_STEP
+                # (drops are free) with the headroom of the opening.
+                if any(hv - hu <= MAX_STEP and low_ceil - max(hu, hv) >= PLAYER_HEIGHT
+                       for hu in self.heights(u) for hv in self.heights(v)):
+                    links[u].append(v)
+        for x1, y1, x2, y2, dx, dy, _ in self.teleports.tolist():
+            # The sector in front of the line (its right-hand side) to the destination's.
+            mx, my, ln = (x1 + x2) / 2, (y1 + y2) / 2, max(np.hypot(x2 - x1, y2 - y1), 1e-9)
+            src = int(self.sector_at(mx + 2 * (y2 - y1) / ln, my - 2 * (x2 - x1) / ln)[0])
+            dst = int(self.sector_at(dx, dy)[0])
+            if src >= 0 and dst >= 0 and self.is_free(dx, dy)[0]:
+                links[src].append(dst)
         reach = np.zeros(n, dtype=bool)
         start = int(self.sector_at(self.start[0], self.start[1])[0])
         stack = [start] if start >= 0 else []
@@ -386,7 +463,9 @@ class MapGeometry:
             tmp, floors=self.floors, ceilings=self.ceilings, seg=self.seg, front=self.front, back=self.back,
             blocking=self.blocking, sec_lines=self.sec_lines, start=np.array(self.start), reachable=self.reachable,
             grid_origin=np.array(self.grid_origin), cell=np.array(self.cell), free=self.free,
-            objects=np.array(json.dumps(self.objects)), scene=np.array(self.scene))
+            objects=np.array(json.dumps(self.objects)), scene=np.array(self.scene),
+            movers=np.array(json.dumps({str(k): list(v) for k, v in self.movers.items()})),
+            teleports=self.teleports, counts=np.array(json.dumps(self.counts)))
         os.replace(tmp, path)
 
     @classmethod
@@ -395,7 +474,9 @@ class MapGeometry:
         return cls(scene=str(d["scene"]), floors=d["floors"], ceilings=d["ceilings"], seg=d["seg"], front=d["front"],
                    back=d["back"], blocking=d["blocking"], sec_lines=d["sec_lines"], start=tuple(d["start"].tolist()),
                    objects=[tuple(o) for o in json.loads(str(d["objects"]))], reachable=d["reachable"],
-                   grid_origin=tuple(d["grid_origin"].tolist()), cell=float(d["cell"]), free=d["free"])
+                   grid_origin=tuple(d["grid_origin"].tolist()), cell=float(d["cell"]), free=d["free"],
+                   movers={int(k): tuple(v) for k, v in json.loads(str(d["movers"])).items()},
+                   teleports=d["teleports"], counts=json.loads(str(d["counts"])))
 
 
 def geometry_from_state(scene: str, state, start: tuple[float, float, float]) -> MapGeometry:
@@ -424,29 +505,45 @@ def geometry_from_state(scene: str, state, start: tuple[float, float, float]) ->
                        sec_lines=np.array(sec_lines, dtype=np.float64), start=start, objects=objects)
 
 
-@lru_cache(maxsize=64)
-def load_geometry(scene: str) -> MapGeometry:
-    """Geometry of ``scene`` ("wad:MAP"), from the disk cache or probed with ViZDoom."""
-    from alp.envs.scenes import resolve_scene
-    from alp.envs.vizdoom_game import make_game
+def _segments_cross(px, py, qx, qy, x1, y1, x2, y2) -> bool:
+    """Does the path p->q cross the line segment (x1, y1)-(x2, y2) (not just its extension)?"""
+    a0 = (qx - px) * (y1 - py) - (qy - py) * (x1 - px)
+    a1 = (qx - px) * (y2 - py) - (qy - py) * (x2 - px)
+    return (a0 > 0) != (a1 > 0)
 
+
+@lru_cache(maxsize=64)
+def load_geometry(scene: str, obstacles: tuple[str, ...] | None = None) -> MapGeometry:
+    """Geometry of the prepared ``scene`` ("wad:MAP"), from the disk cache or probed with
+    ViZDoom on the prepared map. ``obstacles`` (default: all, the protocol's world) picks
+    what the preparation handles; ``()`` is the map as shipped, doors closed."""
+    from alp.envs.prepare import OBSTACLES, prepare
+    from alp.envs.scenes import resolve_scene
+    from alp.envs.vizdoom_game import make_game, new_episode
+
+    obstacles = OBSTACLES if obstacles is None else tuple(obstacles)
     spec = resolve_scene(scene)
-    key = hashlib.sha1(f"{GEOMETRY_VERSION}:{spec.wad_path}:{os.path.getsize(spec.wad_path)}:{spec.map}".encode()).hexdigest()[:16]
-    path = cache_dir() / f"{spec.name.replace(':', '_')}-{key}.npz"
+    prepared = prepare(spec, obstacles)
+    key = hashlib.sha1(f"{GEOMETRY_VERSION}:{prepared.key}:{spec.map}".encode()).hexdigest()[:16]
+    path = cache_dir() / f"{spec.name.rsplit('/', 1)[-1].replace(':', '_')}-{key}.npz"
     if path.exists():
         try:
             return MapGeometry.from_npz(path)
         except Exception:  # a torn cache file is rebuilt, never trusted
             path.unlink(missing_ok=True)
-    game = make_game(spec, resolution="160x120", depth=False, labels=False, info=True)
+    game = make_game(spec, resolution="160x120", depth=False, labels=False, info=True, obstacles=obstacles)
     try:
-        game.new_episode()
+        new_episode(game)
         st = game.get_state()
         from vizdoom import GameVariable as GV
         start = (game.get_game_variable(GV.POSITION_X), game.get_game_variable(GV.POSITION_Y), game.get_game_variable(GV.ANGLE))
         geo = geometry_from_state(spec.name, st, start)
     finally:
         game.close()
+    info = prepared.info
+    geo.movers = {int(k): tuple(float(h) for h in v) for k, v in info["movers"].items()}
+    geo.teleports = np.array(info["teleports"], dtype=np.float64).reshape(-1, 7)
+    geo.counts = dict(info["counts"])
     geo.compute_reachability()
     geo.to_npz(path)
     return geo

@@ -5,6 +5,7 @@ import os
 
 import vizdoom as vzd
 
+from alp.envs.prepare import OBSTACLES, prepare_wad
 from alp.envs.scenes import SceneSpec
 from alp.errors import UserError
 
@@ -15,8 +16,10 @@ def resolutions() -> dict[str, "vzd.ScreenResolution"]:
 
 
 def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, labels: bool = True,
-              info: bool = False, seed: int | None = None) -> vzd.DoomGame:
-    """An initialised, invisible DoomGame on ``spec``: no monsters, god mode, no HUD/weapon.
+              info: bool = False, seed: int | None = None, obstacles: tuple[str, ...] = OBSTACLES) -> vzd.DoomGame:
+    """An initialised, invisible DoomGame on the prepared copy of ``spec``'s map
+    (``prepare.py``: doors open, only the protocol's monsters), with no HUD or weapon.
+    Start episodes with ``new_episode`` below (god mode, frozen monsters).
 
     Buttons: MOVE_FORWARD_BACKWARD_DELTA and TURN_LEFT_RIGHT_DELTA (degrees per tic,
     exact). Forward motion is done by teleporting (``warp``, needs ``sv_cheats``) after
@@ -26,11 +29,9 @@ def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, 
     if resolution.lower() not in res:
         raise UserError(f"unknown resolution {resolution!r}; valid: {', '.join(sorted(res, key=lambda r: int(r.split('x')[0])))}")
     g = vzd.DoomGame()
-    if spec.iwad:
-        g.set_doom_game_path(spec.wad_path)
-    else:
-        g.set_doom_game_path(os.path.join(os.path.dirname(vzd.__file__), "freedoom2.wad"))
-        g.set_doom_scenario_path(spec.wad_path)
+    prepared, _ = prepare_wad(spec.wad_path, spec.iwad, tuple(obstacles))
+    g.set_doom_game_path(spec.wad_path if spec.iwad else os.path.join(os.path.dirname(vzd.__file__), "freedoom2.wad"))
+    g.set_doom_scenario_path(str(prepared))
     g.set_doom_map(spec.map)
     g.set_screen_resolution(res[resolution.lower()])
     g.set_screen_format(vzd.ScreenFormat.RGB24)
@@ -46,7 +47,10 @@ def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, 
     g.set_sound_enabled(False)
     g.set_mode(vzd.Mode.PLAYER)
     g.set_episode_timeout(0)
-    g.add_game_args("-nomonsters +sv_cheats 1 +freelook 0")
+    # Monsters spawn (the prepared map holds only zombies and imps); skill 3 is the
+    # protocol's and ViZDoom's default.
+    g.set_doom_skill(3)
+    g.add_game_args("+sv_cheats 1 +freelook 0")
     g.set_available_buttons([vzd.Button.MOVE_FORWARD_BACKWARD_DELTA, vzd.Button.TURN_LEFT_RIGHT_DELTA])
     g.set_available_game_variables([vzd.GameVariable.POSITION_X, vzd.GameVariable.POSITION_Y,
                                     vzd.GameVariable.POSITION_Z, vzd.GameVariable.ANGLE])
@@ -54,3 +58,15 @@ def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, 
         g.set_seed(int(seed) % (2**31))
     g.init()
     return g
+
+
+def new_episode(game: vzd.DoomGame) -> None:
+    """Start an episode of the static world: the player invulnerable, monsters frozen.
+
+    A new episode clears cheats, so both are sent every time. ``freeze`` stops every
+    non-player actor (monsters neither move, animate nor attack: the protocol's frozen
+    zombies and imps); ``god`` keeps the player alive on damaging floors (nukage).
+    """
+    game.new_episode()
+    game.send_game_command("god")
+    game.send_game_command("freeze")

@@ -59,8 +59,13 @@ def draw_map(ax, geo: MapGeometry, show_free: bool = True, show_objects: bool = 
     segs = geo.seg.reshape(-1, 2, 2)
     ax.add_collection(LineCollection(segs[~one], colors="0.65", linewidths=0.5))
     ax.add_collection(LineCollection(segs[one], colors="k", linewidths=0.8))
+    if len(getattr(geo, "teleports", ())):  # teleport lines, and where they lead
+        tp = np.asarray(geo.teleports)
+        ax.add_collection(LineCollection(tp[:, :4].reshape(-1, 2, 2), colors="magenta", linewidths=1.2))
+        ax.scatter(tp[:, 4], tp[:, 5], marker="*", s=18, c="magenta", zorder=3)
     if show_objects and geo.objects:
-        colours = {1: "tab:red", 2: "tab:gray", 3: "tab:green", 4: "gold", 5: "tab:brown", 6: "tab:cyan"}
+        colours = {1: "tab:red", 2: "tab:gray", 3: "tab:green", 4: "gold", 5: "tab:brown", 6: "tab:cyan",
+                   7: "tab:purple", 8: "tab:orange"}
         for cid, name in CATEGORY_NAMES.items():
             pts = np.array([(x, y) for n, x, y in geo.objects if category_of(n) == cid]).reshape(-1, 2)
             if len(pts):

@@ -19,6 +19,8 @@ def add_commands(sub) -> None:
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     p.add_argument("--max-updates", type=int, default=None,
                    help="stop after this many updates (the schedules still span the full run)")
+    p.add_argument("--scenes", default=None, metavar="LIST",
+                   help="maps to explore (sets env.scenes): a split name or comma-separated wad:MAP")
     add_scale_args(p)
     p.set_defaults(func=run_pretrain)
     add_eval_policy(sub)
@@ -28,7 +30,8 @@ def run_pretrain(args) -> int:
     from alp.config import load_config
     from alp.rl.trainer import pretrain
 
-    cfg = load_config(args.config, args.scale, args.overrides)
+    overrides = list(args.overrides) + ([f"env.scenes={args.scenes}"] if args.scenes is not None else [])
+    cfg = load_config(args.config, args.scale, overrides)
     out = Path(args.out) if args.out else Path("runs") / "pretrain" / f"{cfg['name']}-{args.scale}"
     code, trainer = pretrain(cfg, out, resume=args.resume, max_updates=args.max_updates)
     if code == 0 and trainer.is_main:
@@ -47,7 +50,8 @@ def add_eval_policy(sub) -> None:
                                    "trajectory map into the run dir. --against compares with another evaluation.",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("run", help="run dir of `alp pretrain`")
-    p.add_argument("--split", default="train", help="train, test, or a list of wad:MAP")
+    p.add_argument("--split", "--scenes", dest="split", default="train", metavar="SCENES",
+                   help="train, test, or comma-separated wad:MAP")
     p.add_argument("--episodes-per-scene", type=int, default=2)
     p.add_argument("--checkpoint", default="final", choices=CHECKPOINTS,
                    help="final: the trained policy; start: the same network as initialised")
