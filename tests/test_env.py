@@ -238,21 +238,29 @@ def test_fast_move_equals_vectorised_reference(scene):
     """The per-step collision loop agrees with the numpy free-space test sampled along the path."""
     geo = load_geometry(scene)
     rng = np.random.default_rng(0)
-    blocked = 0
+    blocked = compared = 0
     for _ in range(200):
         x, y, h = geo.sample_pose(rng)
         nx, ny, b = geo.move(x, y, h, 48.0)
-        blocked += b
         t = np.arange(4.0, 48.01, 4.0)
         px, py = x + t * np.cos(np.deg2rad(h)), y + t * np.sin(np.deg2rad(h))
         secs = geo.sector_at(px, py)
-        z = np.concatenate([[geo.floor_at(x, y)], geo.floors[np.maximum(secs[:-1], 0)]])
+        # The reference knows one height per sector and no teleports: paths that meet a
+        # lift or floor mover, or a teleport line, are left to the tests of those.
+        near = {int(v) for dx in (-17, 0, 17) for dy in (-17, 0, 17)
+                for v in geo.sector_at(np.append(px, x) + dx, np.append(py, y) + dy)}
+        if geo.last_teleport is not None or near & set(geo.movers):
+            continue
+        compared += 1
+        blocked += b
+        # The player stands on the highest floor under its box at the previous point.
+        z = geo.floor_under_box(np.concatenate([[x], px[:-1]]), np.concatenate([[y], py[:-1]]))
         ok = (secs >= 0) & geo.is_free(px, py, z)
         first = int(np.argmin(ok)) if not ok.all() else len(t)
         ref = (x, y) if first == 0 else (px[first - 1], py[first - 1])
         assert (nx, ny) == pytest.approx(ref, abs=1e-9)
         assert b == (first < len(t))
-    assert 10 < blocked < 190  # both outcomes were exercised
+    assert compared >= 150 and 10 < blocked < compared - 10  # both outcomes were exercised
 
 
 def test_solid_things_block_moves_and_starts():

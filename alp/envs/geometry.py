@@ -223,6 +223,20 @@ class MapGeometry:
             ok &= ~((np.abs(x[:, None] - th[None, :, 0]) < reach) & (np.abs(y[:, None] - th[None, :, 1]) < reach)).any(1)
         return ok
 
+    def floor_under_box(self, x, y) -> np.ndarray:
+        """[N] the highest floor under the player's box at (x, y): the sector's floor or a
+        higher one across a two-sided line the box overlaps (Doom's floorz)."""
+        x = np.atleast_1d(np.asarray(x, dtype=np.float64))
+        y = np.atleast_1d(np.asarray(y, dtype=np.float64))
+        sec = self.sector_at(x, y)
+        z = np.where(sec >= 0, self.floors[np.maximum(sec, 0)], 0.0)
+        lines = np.nonzero((self.back >= 0) & ~self.blocking)[0]
+        if len(lines):
+            top = np.maximum(self.floors[self.front[lines]], self.floors[self.back[lines]])
+            hit = self.box_hits(x, y, lines)
+            z = np.maximum(z, np.where(hit, top[None, :], -np.inf).max(axis=1))
+        return z
+
     BUCKET = 64.0  # map units per side of the line-lookup buckets
 
     def _buckets(self) -> dict:
@@ -319,19 +333,38 @@ class MapGeometry:
         floors, ceils = self._floors_py, self._ceils_py
         n = max(1, int(math.ceil(distance / step)))
         px, py, sec = x, y, sector
+        # z: the floor the player stands on, the highest floor under its box as in Doom
+        # (P_CheckPosition's floorz), so a box still over a ledge it dropped from stands
+        # on the ledge rather than being stuck against it.
+        z = floors[sec] if sec >= 0 else 0.0
+        for (x1, y1, x2, y2, f, b, bl, multi) in lines:
+            if b >= 0 and not bl and not multi and _box_touches(x, y, r, x1, y1, x2, y2):
+                z = max(z, floors[f], floors[b])
         for i in range(1, n + 1):
             t = distance * i / n
             qx, qy = x + t * c, y + t * s_
-            z = floors[sec] if sec >= 0 else 0.0
             new_sec = sec
             blocked = False
+            z_under = -math.inf
             for (x1, y1, x2, y2, f, b, bl, multi) in lines:
                 dx, dy = x2 - x1, y2 - y1
                 # Did the centre cross this line on the way (to track the sector)?
                 s0 = dx * (py - y1) - dy * (px - x1)
                 s1 = dx * (qy - y1) - dy * (qx - x1)
-                if b >= 0 and (s0 > 0) != (s1 > 0) and s1 != 0 and _segments_cross(px, py, qx, qy, x1, y1, x2, y2):
-                    new_sec = b if new_sec == f else f
+                if b >= 0 and (s0 == 0 or s1 == 0) and s0 != s1:
+                    # The path starts or ends exactly on this line's extension (integer
+                    # starts on axis-aligned lines): which side it is on is ambiguous, so the
+                    # sector is looked up exactly below.
+                    new_sec = -2
+                elif b >= 0 and (s0 > 0) != (s1 > 0) and _segments_cross(px, py, qx, qy, x1, y1, x2, y2):
+                    if new_sec == -2:
+                        pass
+                    elif new_sec == f:
+                        new_sec = b
+                    elif new_sec == b:
+                        new_sec = f
+                    else:  # a line of other sectors: the path started on a line or vertex;
+                        new_sec = -2  # look the sector up exactly below (rare)
                 # Does the box touch it (P_BoxOnLineSide)?
                 if min(x1, x2) >= qx + r or max(x1, x2) <= qx - r or min(y1, y2) >= qy + r or max(y1, y2) <= qy - r:
                     continue
@@ -355,6 +388,7 @@ class MapGeometry:
                 if low_ceil - top_floor < PLAYER_HEIGHT or top_floor - z > MAX_STEP or low_ceil - z < PLAYER_HEIGHT:
                     blocked = True
                     break
+                z_under = max(z_under, top_floor)
             for tx, ty, tr in things:
                 if abs(qx - tx) < r + tr and abs(qy - ty) < r + tr:
                     blocked = True
@@ -370,7 +404,10 @@ class MapGeometry:
                     self.last_sector = int(self.sector_at(dx_, dy_)[0])
                     self.last_teleport = (float(dx_), float(dy_), float(da) % 360.0)
                     return float(dx_), float(dy_), False
+            if new_sec == -2:
+                new_sec = int(self.sector_at(qx, qy)[0])
             px, py, sec = qx, qy, new_sec
+            z = max(floors[sec] if sec >= 0 else 0.0, z_under)
         self.last_sector = sec
         return float(px), float(py), False
 
@@ -503,6 +540,15 @@ def geometry_from_state(scene: str, state, start: tuple[float, float, float]) ->
     return MapGeometry(scene=scene, floors=floors, ceilings=ceilings, seg=np.array(seg, dtype=np.float64),
                        front=np.array(front), back=np.array(back), blocking=np.array(blocking, dtype=bool),
                        sec_lines=np.array(sec_lines, dtype=np.float64), start=start, objects=objects)
+
+
+def _box_touches(x, y, r, x1, y1, x2, y2) -> bool:
+    """Does the box of half-side ``r`` at (x, y) touch the line segment (P_BoxOnLineSide)?"""
+    if min(x1, x2) >= x + r or max(x1, x2) <= x - r or min(y1, y2) >= y + r or max(y1, y2) <= y - r:
+        return False
+    dx, dy = x2 - x1, y2 - y1
+    c = [dx * (cy - y1) - dy * (cx - x1) for cx, cy in ((x - r, y - r), (x + r, y - r), (x - r, y + r), (x + r, y + r))]
+    return min(c) < 0 < max(c) or 0 in c
 
 
 def _segments_cross(px, py, qx, qy, x1, y1, x2, y2) -> bool:

@@ -39,7 +39,7 @@ from pathlib import Path
 from alp.envs.scenes import SceneSpec, resolve_scene
 from alp.errors import UserError
 
-PREPARE_VERSION = 1
+PREPARE_VERSION = 2
 OBSTACLES = ("doors", "stairs", "movers", "teleports")
 
 # ---- Doom line specials (vanilla numbering) ------------------------------------------
@@ -149,7 +149,7 @@ def _tagged(ed, tag: int) -> list[int]:
     return [i for i, s in enumerate(ed.sectors) if tag and s.tag == tag]
 
 
-def _open_doors(ed, nb, counts) -> None:
+def _open_doors(ed, nb, counts) -> list[int]:
     opened: set[int] = set()
     for ln in ed.linedefs:
         a = ln.action
@@ -178,6 +178,7 @@ def _open_doors(ed, nb, counts) -> None:
                 opened.add(s)
         ln.action = 0
     counts["doors"] = len(opened)
+    return sorted(opened)
 
 
 def _build_stairs(ed, counts) -> None:
@@ -300,10 +301,10 @@ def _prepare_map(ed, obstacles: tuple[str, ...]) -> dict:
     movers = _mover_heights(ed, nb, counts) if "movers" in obstacles else {}
     if "stairs" in obstacles:
         _build_stairs(ed, counts)
-    if "doors" in obstacles:
-        _open_doors(ed, nb, counts)
+    doors = _open_doors(ed, nb, counts) if "doors" in obstacles else []
     _filter_things(ed, counts)
-    return {"counts": counts, "movers": {str(k): v for k, v in movers.items()}, "teleports": teleports}
+    return {"counts": counts, "movers": {str(k): v for k, v in movers.items()}, "teleports": teleports,
+            "door_sectors": doors}
 
 
 def _atomic_write(path: Path, write) -> None:
