@@ -17,12 +17,13 @@ PROTOCOL_COUNTS = {  # shared/protocol.md: (train, test)
 }
 
 
-def _open_pose(env, rng, scene="freedoom2:MAP01"):
-    """A reachable pose whose next forward step is not blocked (by the geometry)."""
+def _open_pose(env, rng, scene="freedoom2:MAP01", turn=30):
+    """A reachable pose, heading a multiple of ``turn`` degrees, whose next forward step is
+    not blocked (by the geometry)."""
     geo = load_geometry(scene)
     for _ in range(500):
         x, y, h = geo.sample_pose(rng)
-        h = float(rng.integers(12)) * 30.0
+        h = float(rng.integers(360 // turn)) * turn
         nx, ny, blocked = geo.move(x, y, h, 64.0)
         if not blocked:
             return x, y, h
@@ -51,7 +52,9 @@ def test_forward_against_wall_moves_less_and_engine_agrees(env_factory):
     rng = np.random.default_rng(1)
     short = 0
     for _ in range(4):
-        pose = _open_pose(env, rng)
+        # Axis-aligned headings: the engine's player slides along a wall it meets at an
+        # angle, which would count as progress along the heading.
+        pose = _open_pose(env, rng, turn=90)
         _, info = env.reset(options={"pose": pose})
         for _ in range(400):
             prev = info["pose"].copy()

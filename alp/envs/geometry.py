@@ -542,6 +542,18 @@ def geometry_from_state(scene: str, state, start: tuple[float, float, float]) ->
                        sec_lines=np.array(sec_lines, dtype=np.float64), start=start, objects=objects)
 
 
+def mark_self_lines(geo: MapGeometry, lines: list) -> None:
+    """Make the lines ``[[x1, y1, x2, y2]]`` two-sided with the same sector on both sides."""
+    where = {}
+    for k, (x1, y1, x2, y2) in enumerate(geo.seg.tolist()):
+        where[(min((x1, y1), (x2, y2)), max((x1, y1), (x2, y2)))] = k
+    for x1, y1, x2, y2 in lines:
+        k = where.get((min((x1, y1), (x2, y2)), max((x1, y1), (x2, y2))))
+        if k is not None and geo.back[k] < 0:
+            geo.back[k] = geo.front[k]
+            geo.blocking[k] = False
+
+
 def _box_touches(x, y, r, x1, y1, x2, y2) -> bool:
     """Does the box of half-side ``r`` at (x, y) touch the line segment (P_BoxOnLineSide)?"""
     if min(x1, x2) >= x + r or max(x1, x2) <= x - r or min(y1, y2) >= y + r or max(y1, y2) <= y - r:
@@ -587,6 +599,7 @@ def load_geometry(scene: str, obstacles: tuple[str, ...] | None = None) -> MapGe
     finally:
         game.close()
     info = prepared.info
+    mark_self_lines(geo, info.get("self_lines", []))
     geo.movers = {int(k): tuple(float(h) for h in v) for k, v in info["movers"].items()}
     geo.teleports = np.array(info["teleports"], dtype=np.float64).reshape(-1, 7)
     geo.counts = dict(info["counts"])

@@ -39,7 +39,7 @@ from pathlib import Path
 from alp.envs.scenes import SceneSpec, resolve_scene
 from alp.errors import UserError
 
-PREPARE_VERSION = 2
+PREPARE_VERSION = 4
 OBSTACLES = ("doors", "stairs", "movers", "teleports")
 
 # ---- Doom line specials (vanilla numbering) ------------------------------------------
@@ -304,7 +304,20 @@ def _prepare_map(ed, obstacles: tuple[str, ...]) -> dict:
     doors = _open_doors(ed, nb, counts) if "doors" in obstacles else []
     _filter_things(ed, counts)
     return {"counts": counts, "movers": {str(k): v for k, v in movers.items()}, "teleports": teleports,
-            "door_sectors": doors}
+            "door_sectors": doors, "self_lines": _self_lines(ed)}
+
+
+def _self_lines(ed) -> list[list[float]]:
+    """[[x1, y1, x2, y2]] of passable two-sided lines with the same sector on both sides
+    (teleport pads, trigger lines). ViZDoom's sector info lists them once, like a wall,
+    so the geometry learns from here that they are not walls."""
+    out = []
+    for ln in ed.linedefs:
+        if ln.front != 0xFFFF and ln.back != 0xFFFF and not ln.impassable and \
+                ed.sidedefs[ln.front].sector == ed.sidedefs[ln.back].sector:
+            a, b = ed.vertexes[ln.vx_a], ed.vertexes[ln.vx_b]
+            out.append([float(a.x), float(a.y), float(b.x), float(b.y)])
+    return out
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -345,6 +358,13 @@ def prepare_wad(wad_path: str, iwad: bool, obstacles: tuple[str, ...] = OBSTACLE
         ed = omg.MapEditor(wad.maps[name])
         maps[name] = _prepare_map(ed, obstacles)
         out.maps[name] = ed.to_lumps()
+    for name in list(wad.udmfmaps):
+        # UDMF maps (ViZDoom's own scenarios) are text, which omgifol's MapEditor does not
+        # edit: they are used as shipped, and ``alp scenes stats`` says so.
+        maps[name] = {"counts": {}, "movers": {}, "teleports": [], "door_sectors": [], "self_lines": [],
+                      "note": "UDMF map: used as shipped (not prepared)"}
+        if iwad:
+            out.udmfmaps[name] = wad.udmfmaps[name]
     _atomic_write(out_wad, out.to_file)
     info = {"source": wad_path, "source_sha1": sha, "version": PREPARE_VERSION, "obstacles": list(obstacles),
             "maps": maps}
