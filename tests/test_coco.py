@@ -222,8 +222,8 @@ def test_reader_errors(tmp_path, ds_dir, case):
         _edit_json(ds_dir / "annotations.json", lambda d: d["annotations"][0].update(image_id=99))
         expect = "annotations.json.*unknown image_id 99"
     elif case == "bad_category":
-        _edit_json(ds_dir / "annotations.json", lambda d: d["annotations"][0].update(category_id=7))
-        expect = "annotations.json.*category_id 7"
+        _edit_json(ds_dir / "annotations.json", lambda d: d["annotations"][0].update(category_id=99))
+        expect = "annotations.json.*category_id 99"
     elif case == "partial":
         _edit_json(ds_dir / "status.json", lambda d: d.update(complete=False))
         expect = "status.json.*partial|partial.*status.json"

@@ -292,7 +292,7 @@ def test_maskrcnn_overfits_real_frames(real_frames, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         before = evaluate_detection(model0, ds, CPU)
-    with pytest.warns(UserWarning, match="no instances of"):  # 8 frames never hold all six classes
+    with pytest.warns(UserWarning, match="no instances of"):  # 8 frames never hold all eight classes
         finetune("detect", cfg, tmp_path / "run", dataset=ds, progress=False)
     task, model, _, _ = load_trained(tmp_path / "run")
     with warnings.catch_warnings():

@@ -2,6 +2,8 @@
 # fixed seed, independent of any policy, never used for training.
 base: _env
 seed: 20221
+min_instances: 1   # redraw a pose (same seeded stream) until its view holds this many labelled instances; 0: uniform views
+max_draws: 50      # ... at most this many draws per image (the last is kept)
 images_per_scene:
   train: 200
   test: 1000

@@ -604,7 +604,7 @@ class CocoDataset(torch.utils.data.Dataset):
         return [(int(self._images[i]["height"]), int(self._images[i]["width"])) for i in self._ids]
 
     def category_counts(self) -> dict[str, int]:
-        """Annotations per category name, all six categories present (zeros included), by category id."""
+        """Annotations per category name, all categories present (zeros included), by category id."""
         counts = {CATEGORY_NAMES[c]: 0 for c in sorted(CATEGORY_NAMES)}
         for anns in self._anns.values():
             for a in anns:

@@ -1,7 +1,11 @@
 """Collect an evaluation set: random reachable poses per scene, with labels.
 
-Pose ``i`` of scene ``s`` comes from ``numpy.random.default_rng([seed, s, i])``, and every
-image is rendered from a fresh episode (``new_episode`` resets the tic counter, so
+Pose ``i`` of scene ``s`` comes from ``numpy.random.default_rng([seed, s, i])``: the first
+pose drawn from it whose view holds at least ``min_instances`` labelled instances (up to
+``max_draws`` draws; the last one is kept if none does). Doom levels are large and sparse
+(most random views of them show no labelled thing, unlike the paper's furnished houses),
+so an evaluation set of uniform views would score detection mostly on empty frames;
+``min_instances=0`` gives uniform views. Every image is rendered from a fresh episode (``new_episode`` resets the tic counter, so
 animated sprites are in the same frame), so an image depends on nothing but
 (seed, scene, i): a resumed collection writes exactly the images an uninterrupted one
 would.
@@ -25,7 +29,8 @@ def eval_poses(scene: str, scene_index: int, n: int, seed: int) -> list[tuple[fl
 
 
 def collect_eval(env_cfg: dict, scenes: str | list[str], images_per_scene: int, out: str | Path, seed: int,
-                 resume: bool = False, info: dict | None = None, progress: bool = True) -> Path:
+                 resume: bool = False, info: dict | None = None, progress: bool = True, min_instances: int = 0,
+                 max_draws: int = 50) -> Path:
     """Write a COCO dataset of ``images_per_scene`` random-pose frames for each scene."""
     specs = resolve_scenes(scenes)
     total = len(specs) * images_per_scene
@@ -40,14 +45,20 @@ def collect_eval(env_cfg: dict, scenes: str | list[str], images_per_scene: int, 
                 if k + images_per_scene <= done:
                     k += images_per_scene
                     continue
-                for i, pose in enumerate(eval_poses(spec.name, s, images_per_scene, seed)):
+                geo = load_geometry(spec.name)
+                for i in range(images_per_scene):
                     if k < done:
                         k += 1
                         continue
-                    obs, inf = env.reset(options={"scene": spec.name, "pose": pose, "engine_seed": k})
+                    rng = np.random.default_rng([seed, s, i])
+                    for draw in range(max(1, max_draws)):
+                        obs, inf = env.reset(options={"scene": spec.name, "pose": geo.sample_pose(rng),
+                                                      "engine_seed": k})
+                        if len(inf["objects"]) >= min_instances:
+                            break
                     writer.add(obs["rgb"], inf["depth"], inf["instances"], inf["objects"],
                                meta={"scene": spec.name, "pose": [float(v) for v in inf["pose"]],
-                                     "seed": [seed, s, i], "source": "eval"})
+                                     "seed": [seed, s, i], "draws": draw + 1, "source": "eval"})
                     k += 1
                     bar.update(1)
     finally:

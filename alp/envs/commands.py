@@ -28,7 +28,8 @@ def _collect_eval(args) -> int:
     cfg["env"]["scenes"] = scenes if scenes in SPLITS else names
     cfg.update(split=split, scenes_used=names, images_per_scene_used=n)
     path = collect_eval(cfg["env"], names, n, out, seed=int(cfg["seed"]), resume=args.resume,
-                        info={"description": f"alp evaluation set, {split} ({len(names)} maps)", "config": cfg})
+                        info={"description": f"alp evaluation set, {split} ({len(names)} maps)", "config": cfg},
+                        min_instances=int(cfg["min_instances"]), max_draws=int(cfg["max_draws"]))
     save_config(cfg, path / "config.yaml")
     print(f"dataset written: {path} ({n} images per scene)")
     if args.show:
