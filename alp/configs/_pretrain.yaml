@@ -76,7 +76,7 @@ scales:
     ppo: {num_steps: 32, num_minibatches: 2}
     idm: {proj_hidden: 64, proj_dim: 64, pred_hidden: 64}
     reward: {rnd_hidden: 64, rnd_out: 32, crl_hidden: 64, crl_out: 64}
-    collect: {images_per_scene: 2, events: 2}
+    collect: {images_per_scene: 12, events: 4}  # 2 envs visit 2 scenes: enough frames to hold instances
     log: {checkpoint_every: 4, map_every: 8}
   cpu:
     num_envs: 8
