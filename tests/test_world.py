@@ -200,3 +200,15 @@ def test_scenes_of_another_wad_collect_exactly_those_maps(tmp_path):
     r = subprocess.run([sys.executable, "-m", "alp.cli", "collect-eval", "--split", "test", "--scenes", "train",
                         "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "x").exists()
+
+
+def test_smoke_pretraining_collects_labelled_instances(tmp_path):
+    """The smoke pipeline's fine-tuning data holds instances (protocol v1's held none)."""
+    from alp.config import load_config
+    from alp.rl.trainer import pretrain
+
+    cfg = load_config("rnd_alp", "smoke", ["log.progress=false"])
+    code, _ = pretrain(cfg, tmp_path / "run", log=False)
+    assert code == 0
+    ann = json.loads((tmp_path / "run" / "dataset" / "annotations.json").read_text())
+    assert len(ann["images"]) >= 12 and len(ann["annotations"]) >= 1
