@@ -104,6 +104,35 @@ def parse_overrides(items: Iterable[str]) -> dict:
     return out
 
 
+def _check_types(base: dict, update: dict, path: str = "") -> None:
+    """Coerce or refuse override values whose type does not fit the base value's.
+
+    Only numbers and booleans are checked (other keys, such as ``ppo.normalize_rewards``,
+    legitimately take several types): an int key takes whole numbers (``1e6`` becomes
+    1000000, ``1.5`` is refused), a float key any number, a bool key true or false.
+    Edits ``update`` in place.
+    """
+    for key, val in update.items():
+        where = f"{path}.{key}" if path else key
+        old = base.get(key) if isinstance(base, dict) else None
+        if isinstance(val, dict):
+            if isinstance(old, dict):
+                _check_types(old, val, where)
+            continue
+        is_num = isinstance(val, (int, float)) and not isinstance(val, bool)
+        if isinstance(old, bool):
+            if not isinstance(val, bool):
+                raise ConfigError(f"{where}={val!r}; valid: true or false")
+        elif isinstance(old, int):
+            if not is_num or not float(val).is_integer():
+                raise ConfigError(f"{where}={val!r}; valid: an integer (default {old})")
+            update[key] = int(val)
+        elif isinstance(old, float):
+            if not is_num:
+                raise ConfigError(f"{where}={val!r}; valid: a number (default {old:g})")
+            update[key] = float(val)
+
+
 def load_config(name_or_path: str, scale: str | None = None, overrides: Iterable[str] = ()) -> dict:
     """Resolve a config: base values, then the scale's, then the overrides.
 
@@ -116,7 +145,9 @@ def load_config(name_or_path: str, scale: str | None = None, overrides: Iterable
         if scale not in SCALES:
             raise ConfigError(f"unknown scale {scale!r}; valid: {', '.join(SCALES)}")
         cfg = merge(cfg, scales.get(scale, {}) or {}, path=f"scales.{scale}")
-    cfg = merge(cfg, parse_overrides(overrides))
+    over = parse_overrides(overrides)
+    _check_types(cfg, over)
+    cfg = merge(cfg, over)
     cfg["name"] = cfg.get("name") or Path(name_or_path).stem
     cfg["scale"] = scale
     return cfg

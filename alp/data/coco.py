@@ -166,6 +166,19 @@ def _one_line(e: BaseException) -> str:
 
 # ----------------------------------------------------------------------------- writer
 
+def stored_info(out_dir: str | os.PathLike) -> dict | None:
+    """The ``info`` a partial dataset was started with (its journal header); None if there is none."""
+    p = Path(out_dir) / JOURNAL
+    if not p.is_file():
+        return None
+    first = p.read_bytes().split(b"\n", 1)[0]
+    try:
+        header = json.loads(first.decode("utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    return header.get("info") if isinstance(header, dict) and header.get("kind") == "header" else None
+
+
 class CocoWriter:
     """Write a dataset directory image by image, crash-safely and resumably.
 
@@ -385,6 +398,31 @@ class CocoWriter:
         self._append_record(json.loads(line))
         self._write_status(complete=False)
         return image_id
+
+    def truncate(self, n: int) -> int:
+        """Forget the images after the first ``n`` (a collector resuming from a checkpoint
+        written before them); returns how many were dropped. Their PNGs are overwritten
+        by the next :meth:`add` calls; the journal is rewritten atomically."""
+        if self._closed:
+            raise ValueError(f"CocoWriter for {self.out_dir} is closed")
+        n = int(n)
+        if not 0 <= n <= self.num_written:
+            raise ValueError(f"cannot truncate {self.num_written} images to {n}")
+        dropped = self.num_written - n
+        if dropped == 0:
+            return 0
+        kept = self._records[:n]
+        self._records = []
+        self._next_ann_id = 1
+        for rec in kept:
+            self._append_record(rec)
+        header = {"kind": "header", "format": FORMAT, "info": self.info, "expected_images": self.expected_images}
+        self._journal_f.close()
+        lines = [_dumps(header)] + [_dumps(rec) for rec in self._records]
+        _atomic_write_bytes(self.out_dir / JOURNAL, ("\n".join(lines) + "\n").encode("utf-8"))
+        self._journal_f = open(self.out_dir / JOURNAL, "a", encoding="utf-8")
+        self._write_status(complete=False)
+        return dropped
 
     def close(self) -> Path:
         """Finish the dataset: annotations.json, metadata.json, status complete, journal removed.

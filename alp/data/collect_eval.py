@@ -8,15 +8,18 @@ would.
 """
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from alp.data.coco import CocoWriter
+from alp.data.coco import CocoWriter, stored_info
+from alp.envs.checks import check_env_config
 from alp.envs.doom_env import make_env
 from alp.envs.geometry import load_geometry
 from alp.envs.scenes import resolve_scenes
+from alp.errors import UserError
 
 
 def eval_poses(scene: str, scene_index: int, n: int, seed: int) -> list[tuple[float, float, float]]:
@@ -26,12 +29,24 @@ def eval_poses(scene: str, scene_index: int, n: int, seed: int) -> list[tuple[fl
 
 def collect_eval(env_cfg: dict, scenes: str | list[str], images_per_scene: int, out: str | Path, seed: int,
                  resume: bool = False, info: dict | None = None, progress: bool = True) -> Path:
-    """Write a COCO dataset of ``images_per_scene`` random-pose frames for each scene."""
+    """Write a COCO dataset of ``images_per_scene`` random-pose frames for each scene.
+
+    Everything is checked before the output dir is created; a resume must use the
+    values the partial dataset was collected with (``info["collection"]`` records them).
+    """
     specs = resolve_scenes(scenes)
+    env_cfg = {**env_cfg, "labels": True}
+    check_env_config(env_cfg)
+    if int(images_per_scene) < 1:
+        raise UserError(f"images per scene {images_per_scene!r}; valid: 1 or more")
     total = len(specs) * images_per_scene
-    writer = CocoWriter(out, info=info, expected_images=total, resume=resume)
+    collection = json.loads(json.dumps({"scenes": [s.name for s in specs], "images_per_scene": int(images_per_scene),
+                                        "seed": int(seed), "env": env_cfg}))
+    if resume:
+        _check_resume(Path(out), collection)
+    writer = CocoWriter(out, info={**(info or {}), "collection": collection}, expected_images=total, resume=resume)
     done = writer.num_written
-    env = make_env({**env_cfg, "labels": True})
+    env = make_env(env_cfg)
     try:
         with tqdm(total=total, initial=done, desc=f"collect {Path(out).name}", disable=not progress,
                   unit="img") as bar:
@@ -53,3 +68,30 @@ def collect_eval(env_cfg: dict, scenes: str | list[str], images_per_scene: int, 
     finally:
         env.close()
     return writer.close()
+
+
+def _check_resume(out: Path, collection: dict) -> None:
+    """Refuse to resume a partial dataset with values that would change its images."""
+    info = stored_info(out)
+    if info is None:
+        return  # nothing to resume yet: the collection starts afresh
+    old = info.get("collection")
+    if old is None:
+        raise UserError(f"--resume: {out} does not record what it was collected with (an older alp); "
+                        f"collect it again into another --out")
+    diff = _differences(old, collection)
+    if diff:
+        raise UserError(f"--resume: {out} was collected with other values: {'; '.join(diff)}; "
+                        f"resume with the same ones or pick another --out")
+
+
+def _differences(old: dict, new: dict, prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(old) | set(new)):
+        a, b = old.get(k), new.get(k)
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _differences(a, b, f"{prefix}{k}.")
+        elif a != b:
+            name = {"images_per_scene": "images per scene"}.get(k, k)
+            out.append(f"{prefix}{name} {a!r} there, {b!r} now")
+    return out

@@ -113,6 +113,20 @@ def _clean(obj):
     return obj
 
 
+def check_writable(path: str | os.PathLike, what: str) -> None:
+    """Raise a one-line UserError unless the file ``path`` could be written (creates nothing)."""
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{what} {path} is a directory; give a file name such as {path / 'eval.json'}")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise UserError(f"{what} {path}: cannot write there ({parent} is not a writable directory)")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise UserError(f"{what} {path}: the file exists and is not writable")
+
+
 def write_json_atomic(obj, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -345,9 +359,10 @@ def _cmd_evaluate(args) -> int:
     if not Path(data).exists():
         raise UserError(f"evaluation data {data} does not exist; write it with "
                         f"`alp collect-eval --split {args.split} --out {data}` or pass --data DIR")
+    out = Path(args.out) if args.out else resolve_model_path(args.model).parent / f"eval_{args.split}.json"
+    check_writable(out, "--out")  # before the minutes of evaluation, not after
     rec = evaluate_model(args.model, data, split=args.split, device=args.device, batch_size=args.batch_size,
                          backend=args.backend, threads=args.threads, progress=not args.no_progress)
-    out = Path(args.out) if args.out else resolve_model_path(args.model).parent / f"eval_{args.split}.json"
     write_json_atomic(rec, out)
     print(f"{args.split} split: {summary_line(rec)}; written {out}")
     return 0

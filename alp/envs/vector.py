@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from alp.envs.doom_env import make_env
+from alp.envs.lifetime import die_with_parent
 
 _BUFFERS = {"rgb": np.uint8, "depth": np.float32, "instances": np.int32}
 
@@ -55,6 +56,9 @@ def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: di
     # Ctrl-C in a terminal reaches the whole process group: let the parent decide
     # (checkpoint, then close us) instead of workers dying mid-step.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Die with the parent, even when it is killed without closing us (SIGKILL, a crash);
+    # our engine then dies with us (alp.envs.lifetime).
+    die_with_parent()
     buf = _views(shared, shapes, index)
     env = None
     try:

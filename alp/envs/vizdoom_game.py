@@ -5,6 +5,7 @@ import os
 
 import vizdoom as vzd
 
+from alp.envs.lifetime import bind_engine
 from alp.envs.scenes import SceneSpec
 from alp.errors import UserError
 
@@ -52,5 +53,6 @@ def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, 
                                     vzd.GameVariable.POSITION_Z, vzd.GameVariable.ANGLE])
     if seed is not None:
         g.set_seed(int(seed) % (2**31))
+    bind_engine(g)  # the engine process dies with this one (alp.envs.lifetime)
     g.init()
     return g

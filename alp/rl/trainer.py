@@ -187,10 +187,64 @@ class Collector:
         return {"counts": dict(self.counts), "num_written": self.writer.num_written}
 
     def load_state_dict(self, d: dict) -> None:
+        """Continue from a checkpoint: the dataset is cut back to what the checkpoint had
+        counted (a crash between a collection and its checkpoint, or a restored older
+        checkpoint, left later images, which the resumed run collects again)."""
         self.counts = dict(d["counts"])
-        if self.writer.num_written != d["num_written"]:
-            print(f"warning: dataset holds {self.writer.num_written} images, checkpoint expected "
-                  f"{d['num_written']}; continuing (the dataset may differ from an uninterrupted run)")
+        held, due = self.writer.num_written, int(d["num_written"])
+        if held < due:
+            raise UserError(f"--resume: the dataset {self.writer.out_dir} holds {held} images, fewer than the "
+                            f"{due} the checkpoint counted; it was changed since, so the run cannot continue it")
+        dropped = self.writer.truncate(due)
+        if dropped:
+            print(f"alp pretrain: dropped {dropped} dataset images written after the checkpoint "
+                  f"(they are collected again)", flush=True)
+
+
+# Keys a resume may change: how the run is shown and how many threads it uses, nothing it computes.
+RESUME_MAY_CHANGE = ("log.progress", "torch_threads", "learner_threads")
+
+# (key, kind, minimum) of the values every run needs; kind int or float (a number).
+_NUMBERS = [("seed", int, None), ("num_envs", int, 1), ("env_groups", int, 1), ("total_frames", int, 1),
+            ("torch_threads", int, 0), ("learner_threads", int, 0), ("ppo.num_steps", int, 1),
+            ("ppo.epochs", int, 1), ("ppo.num_minibatches", int, 1), ("ppo.lr", float, 0), ("ppo.clip", float, 0),
+            ("ppo.gamma", float, 0), ("ppo.gae_lambda", float, 0), ("idm.k", int, 1), ("idm.coef", float, 0),
+            ("reward.lr", float, 0), ("collect.images_per_scene", int, 1), ("collect.events", int, 1),
+            ("log.interval", int, 1), ("log.checkpoint_every", int, 0), ("log.map_every", int, 0)]
+
+
+def _first_line(e: BaseException) -> str:
+    lines = str(e).strip().splitlines()
+    return lines[0] if lines else type(e).__name__
+
+
+def check_pretrain_config(cfg: dict) -> None:
+    """Raise a one-line UserError for a value no run can use (a wrong type, a count below 1)."""
+    from alp.config import get
+
+    for key, kind, minimum in _NUMBERS:
+        v = get(cfg, key)
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (kind is float or float(v).is_integer())
+        what = "an integer" if kind is int else "a number"
+        if not ok or (minimum is not None and v < minimum):
+            bound = "" if minimum is None else f" >= {minimum}"
+            raise UserError(f"{key}={v!r}; valid: {what}{bound}")
+    n, groups = int(cfg["num_envs"]), int(cfg["env_groups"])
+    if n % groups:
+        raise UserError(f"env_groups={groups}; valid: 1, or a divisor of num_envs={n}")
+
+
+def config_changes(old: dict, new: dict, may_change=RESUME_MAY_CHANGE) -> list[str]:
+    """Dotted keys whose values differ between two configs, as ``key: old -> new``."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(old), flat(new)
+    return [f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(set(a) | set(b))
+            if a.get(k) != b.get(k) and k not in may_change]
 
 
 class Pretrainer:
@@ -198,6 +252,7 @@ class Pretrainer:
 
     def __init__(self, cfg: dict, run_dir: str | os.PathLike, resume: bool = False, max_updates: int | None = None,
                  log: bool = True):
+        check_pretrain_config(cfg)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         self.dist = ddp.init_from_env(cfg["device"])
@@ -208,8 +263,6 @@ class Pretrainer:
         torch.set_num_threads(int(cfg["torch_threads"]))
         # The env workers sleep during the update, so it may use more cores than acting does.
         self.act_threads = torch.get_num_threads()
-        if int(cfg["learner_threads"]) < 0:
-            raise UserError(f"learner_threads={cfg['learner_threads']}; valid: 0 (as torch_threads) or more")
         self.learner_threads = int(cfg["learner_threads"]) or self.act_threads
         self.num_envs = int(cfg["num_envs"])
         self.T = int(cfg["ppo"]["num_steps"])
@@ -217,13 +270,56 @@ class Pretrainer:
         self.num_updates = max(1, int(cfg["total_frames"]) // per_update)
         self.max_updates = max_updates  # stop early (tests, benchmarks) without changing the schedule
         self.random_policy = cfg["method"]["policy"] == "random"
+        # Everything is checked before anything is created: a run that cannot start
+        # leaves no run dir behind (so the corrected command is not refused).
         ckpt_path = self._ckpt_path()
+        ckpt = self._check_start(resume, ckpt_path)
+        created_dir = not self.run_dir.exists()
+        try:
+            self._build(cfg, resume, ckpt, ckpt_path)
+        except BaseException:
+            # Close what started (the env workers and their engines) and, for a run that
+            # never got going, remove the dir this call created.
+            envs = getattr(self, "envs", None)
+            if envs is not None:
+                envs.close()
+            if created_dir and not resume and not ckpt_path.exists():
+                import shutil
+
+                shutil.rmtree(self.run_dir, ignore_errors=True)
+            raise
+
+    def _check_start(self, resume: bool, ckpt_path: Path) -> dict | None:
+        """Check the config, the run dir and (on resume) the checkpoint; create nothing.
+
+        Returns the checkpoint on resume (loaded once, here), else None."""
+        cfg = self.cfg
         if resume and not ckpt_path.exists():
             raise UserError(f"--resume: no checkpoint at {ckpt_path}")
         if not resume and (self.run_dir / CHECKPOINT).exists():
             raise UserError(f"run dir {self.run_dir} already holds a run; pass --resume or pick another --out")
+        if self.run_dir.exists() and not self.run_dir.is_dir():
+            raise UserError(f"--out {self.run_dir} is a file; pick a directory")
+        from alp.envs.checks import check_env_config
+
+        check_env_config(cfg["env"])
+        build_networks(cfg)  # its own checks (method, core, encoders), before any env starts
+        if not resume:
+            return None
+        try:
+            ckpt = torch.load(ckpt_path, map_location=self.device, weights_only=False)
+        except Exception as e:  # torch raises several kinds for a torn or foreign file
+            raise UserError(f"--resume: {ckpt_path} is not a readable checkpoint ({_first_line(e)})") from None
+        changed = config_changes(ckpt.get("config") or {}, cfg)
+        if changed:
+            raise UserError(f"--resume keeps the run's config; these differ from the checkpoint's: "
+                            f"{', '.join(changed)} (only {', '.join(RESUME_MAY_CHANGE)} may change)")
+        return ckpt
+
+    def _build(self, cfg: dict, resume: bool, ckpt: dict | None, ckpt_path: Path) -> None:
+        """Create the run: dir, networks, optimisers, envs, collector, logs (and load ``ckpt``)."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        if self.is_main:
+        if self.is_main and not resume:
             save_config(cfg, self.run_dir / "config.yaml")
 
         seed = int(cfg["seed"])
@@ -253,8 +349,6 @@ class Pretrainer:
 
         self.env_seed = seed + 100003 * self.rank
         groups = int(cfg["env_groups"])
-        if groups < 1 or self.num_envs % groups:
-            raise UserError(f"env_groups={groups}; valid: 1, or a divisor of num_envs={self.num_envs}")
         self.envs = make_envs(cfg["env"], self.num_envs, self.env_seed)
         if groups > 1 and not hasattr(self.envs, "step_send"):
             self.envs.close()
@@ -288,7 +382,7 @@ class Pretrainer:
         self._track_ids(infos)
         self._start_episodes(infos, np.ones(self.num_envs, bool))
         if resume:
-            self._load_checkpoint(ckpt_path, obs)
+            self._load_checkpoint(ckpt, obs)
         else:
             self._set_first_obs(obs)
         if cfg["record_frames"]["enabled"] and self.is_main:
@@ -298,7 +392,8 @@ class Pretrainer:
         self.tb = None
         if self.log_enabled:
             from torch.utils.tensorboard import SummaryWriter
-            self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.update + 1 if resume else None)
+            # Scalars are logged at step = frames: purge what a killed run wrote after its checkpoint.
+            self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.frames + 1 if resume else None)
 
     # ---- episodes: coverage and trajectories --------------------------------------
     def _init_episode_state(self) -> None:
@@ -688,10 +783,13 @@ class Pretrainer:
         }
         atomic_save(ckpt, self._ckpt_path())
 
-    def _load_checkpoint(self, path: Path, obs) -> None:
-        ckpt = torch.load(path, map_location=self.device, weights_only=False)
-        for k, m in self.nets.modules().items():
-            m.load_state_dict(ckpt["models"][k])
+    def _load_checkpoint(self, ckpt: dict, obs) -> None:
+        try:
+            for k, m in self.nets.modules().items():
+                m.load_state_dict(ckpt["models"][k])
+        except (KeyError, RuntimeError) as e:
+            raise UserError(f"--resume: the checkpoint's networks do not match this config's "
+                            f"({_first_line(e)})") from None
         if self.ppo and ckpt["ppo_optimizer"]:
             self.ppo.optimizer.load_state_dict(ckpt["ppo_optimizer"])
         if self.reward_trainer and ckpt["reward_optimizer"]:

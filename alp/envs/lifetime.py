@@ -1,0 +1,136 @@
+"""Processes that die with their owner: env workers and ViZDoom engines.
+
+ViZDoom runs its engine as a separate process, started from a thread of the process that
+calls ``DoomGame.init()``. When that owner is killed (SIGKILL; SIGTERM's default action; a
+daemon worker terminated by ``multiprocessing`` at exit) nothing tells the engine, which
+lives on and keeps the owner's stdout open (so ``alp ... | tail`` never ends).
+
+Linux's ``prctl(PR_SET_PDEATHSIG, sig)`` asks the kernel to send ``sig`` to a process when
+the thread that created it ends; the setting survives ``execve``. Worker processes set it
+on themselves (:func:`die_with_parent`). The engine is started through a small launcher
+(``DoomGame.set_vizdoom_path``) that sets it and then execs the real engine binary with
+the same arguments, so the engine itself is unchanged. ViZDoom's launching thread waits
+for the engine as long as it runs, so the signal comes exactly when the owner goes.
+
+Elsewhere than Linux both are no-ops (the engine is started directly, as before).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shlex
+import signal
+import sys
+import tempfile
+from pathlib import Path
+
+PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+OWNER_ENV = "ALP_ENGINE_OWNER"  # pid of the process that starts an engine, checked by the launcher
+
+# Run by the launcher: ask for SIGKILL when the parent goes, give up if it is already gone
+# (it died between fork and prctl), then become the engine.
+_LAUNCH_CODE = """\
+import ctypes, os, signal, sys
+ctypes.CDLL(None).prctl({pdeathsig}, int(signal.SIGKILL), 0, 0, 0)
+owner = os.environ.get({owner_env!r})
+if owner and os.getppid() != int(owner):
+    sys.exit(1)
+os.execv({engine!r}, [{engine!r}] + sys.argv[1:])
+"""
+
+
+def supported() -> bool:
+    return sys.platform.startswith("linux")
+
+
+def die_with_parent(sig: int = signal.SIGKILL) -> bool:
+    """Have the kernel send ``sig`` to this process when its parent (thread) ends.
+
+    Returns False where that is not available (not Linux), True otherwise."""
+    if not supported():
+        return False
+    import ctypes
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) != 0:
+        return False
+    return True
+
+
+def _real_engine() -> str:
+    import vizdoom as vzd
+
+    return os.path.join(os.path.dirname(vzd.__file__), "vizdoom")
+
+
+_launcher: str | None = None
+
+
+def engine_launcher() -> str | None:
+    """Path of an executable that starts the ViZDoom engine bound to its owner's life.
+
+    Written once per (python, engine) pair into the temp dir (a private folder per user),
+    atomically; None where the platform cannot bind lifetimes or the engine is missing."""
+    global _launcher
+    if _launcher is not None or not supported():
+        return _launcher
+    engine = _real_engine()
+    if not os.path.isfile(engine):
+        return None
+    code = _LAUNCH_CODE.format(pdeathsig=PR_SET_PDEATHSIG, owner_env=OWNER_ENV, engine=engine)
+    # /bin/sh, then python: a shebang line cannot hold a long or spaced interpreter path.
+    script = f"#!/bin/sh\nexec {shlex.quote(sys.executable)} -S -c {shlex.quote(code)} \"$@\"\n"
+    digest = hashlib.sha256(script.encode()).hexdigest()[:12]
+    folder = Path(tempfile.gettempdir()) / f"alp-{os.getuid()}"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    path = folder / f"vizdoom-launcher-{digest}"
+    if not path.is_file():
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(script)
+        tmp.chmod(0o755)
+        os.replace(tmp, path)
+    _launcher = str(path)
+    return _launcher
+
+
+def bind_engine(game) -> None:
+    """Make the engine that ``game.init()`` will start die with this process."""
+    launcher = engine_launcher()
+    if launcher is not None:
+        os.environ[OWNER_ENV] = str(os.getpid())
+        game.set_vizdoom_path(launcher)
+
+
+def descendants(pid: int) -> list[int]:
+    """Living (not zombie) processes below ``pid`` (Linux /proc), for checks and tests."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue
+        fields = text.rsplit(")", 1)[1].split()
+        if fields[0] == "Z":
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def engine_processes(pids=None) -> list[int]:
+    """Living ViZDoom engine processes (all of them, or those among ``pids``)."""
+    engine = _real_engine()
+    out = []
+    for p in (pids if pids is not None else [int(d.name) for d in Path("/proc").glob("[0-9]*")]):
+        try:
+            exe = os.readlink(f"/proc/{p}/exe")
+            state = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z" and os.path.realpath(exe) == os.path.realpath(engine):
+            out.append(p)
+    return out
