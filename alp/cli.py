@@ -13,6 +13,7 @@ import sys
 # Modules that contribute subcommands; a plain list says what runs.
 COMMAND_MODULES = [
     "alp.envs.commands",        # collect-eval, show, show-map
+    "alp.data.commands",        # check
     "alp.bench",                # bench env|pretrain|finetune
     "alp.rl.commands",          # pretrain, eval-policy
     "alp.downstream.commands",  # finetune, evaluate, show-predictions
@@ -40,6 +41,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(e: BaseException) -> str:
+    """The user's part of an error's message, on one line. A DataLoader worker's error comes
+    back as "Caught UserError in DataLoader worker process 0." plus the worker's traceback,
+    whose last line holds the message."""
+    lines = [l for l in str(e).splitlines() if l.strip()]
+    if len(lines) > 1 and lines[0].startswith("Caught "):
+        last = lines[-1]
+        return last.split(": ", 1)[1] if last.split(": ", 1)[0].endswith("Error") else last
+    return lines[0] if lines else type(e).__name__
+
+
 def main(argv: list[str] | None = None) -> int:
     from alp.errors import UserError
 
@@ -51,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except (UserError, FileNotFoundError) as e:
-        print(f"alp {args.command}: error: {e}", file=sys.stderr)
+        print(f"alp {args.command}: error: {_one_line(e)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"alp {args.command}: interrupted", file=sys.stderr)

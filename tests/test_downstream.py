@@ -155,7 +155,7 @@ def _toy_fit(run_dir, *, max_steps, nan_at=None, resume=False, ckpt_every=2):
             loss = loss * float("nan")
         return {"loss": loss, "n_images": 8}
 
-    def batches(epoch):
+    def batches(epoch, skip=0):
         while True:
             yield epoch, None
 

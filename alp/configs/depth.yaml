@@ -51,7 +51,7 @@ scales:
     image_size: [120, 160]
     model: {arch: resnet18, width: 0.125, decoder_channels: 32}
     train: {batch_size: 4, lr: 2.0e-3, max_steps: 30, warmup_steps: 5, val_max_images: 8, val_every: 0,
-            ckpt_every: 0, log_every: 5, workers: 0}
+            ckpt_every: 10, log_every: 5, workers: 0}
     eval: {batch_size: 8, workers: 0}
   cpu:
     torch_threads: 1

@@ -57,7 +57,7 @@ scales:
             min_size: 120, max_size: 160, anchor_sizes: [8, 16, 32, 64, 128],
             rpn_batch_size_per_image: 128, box_batch_size_per_image: 128}
     train: {batch_size: 2, lr: 0.01, max_steps: 30, warmup_steps: 5, schedule: cosine, clip_grad: 5.0, val_max_images: 8,
-            val_every: 0, ckpt_every: 0, log_every: 5, workers: 0}
+            val_every: 0, ckpt_every: 10, log_every: 5, workers: 0}
     eval: {batch_size: 4, workers: 0}
   cpu:
     torch_threads: 1

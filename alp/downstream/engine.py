@@ -158,15 +158,38 @@ def split_train_val(dataset: Dataset, val_fraction: float, seed: int = 0, val_ma
     return Subset(dataset, sorted(perm[n_val:])), val
 
 
-def infinite_loader(dataset: Dataset, batch_size: int, collate_fn, workers: int, seed: int, start_epoch: int = 0
-                    ) -> Iterator[tuple[int, object]]:
-    """Yield ``(epoch, batch)`` forever, reshuffled each epoch with ``seed + epoch``."""
+class _SkipBatches(torch.utils.data.Sampler):
+    """A batch sampler without its first ``skip`` batches: where a resumed epoch goes on.
+    The indices are drawn as before (the same permutation); only batches are dropped, so
+    no image is read for them."""
+
+    def __init__(self, batch_sampler, skip: int):
+        self.batch_sampler, self.skip = batch_sampler, int(skip)
+
+    def __iter__(self):
+        for n, batch in enumerate(self.batch_sampler):
+            if n >= self.skip:
+                yield batch
+
+    def __len__(self) -> int:
+        return max(0, len(self.batch_sampler) - self.skip)
+
+
+def infinite_loader(dataset: Dataset, batch_size: int, collate_fn, workers: int, seed: int, start_epoch: int = 0,
+                    skip: int = 0) -> Iterator[tuple[int, object]]:
+    """Yield ``(epoch, batch)`` forever, reshuffled each epoch with ``seed + epoch``; the first
+    ``skip`` batches of ``start_epoch`` are left out (a resume in the middle of an epoch)."""
+    from torch.utils.data import BatchSampler, RandomSampler
+
     epoch = start_epoch
+    bs = min(batch_size, len(dataset))
     while True:
         g = torch.Generator().manual_seed(seed + epoch)
-        loader = DataLoader(dataset, batch_size=min(batch_size, len(dataset)), shuffle=True, generator=g,
-                            drop_last=len(dataset) >= batch_size, num_workers=workers, collate_fn=collate_fn,
-                            persistent_workers=False)
+        # What DataLoader(shuffle=True, generator=g, drop_last=...) builds, with the skip added;
+        # the loader draws its worker seed from g before the sampler's permutation, as it would.
+        batches = BatchSampler(RandomSampler(dataset, generator=g), bs, drop_last=len(dataset) >= batch_size)
+        loader = DataLoader(dataset, batch_sampler=_SkipBatches(batches, skip if epoch == start_epoch else 0),
+                            generator=g, num_workers=workers, collate_fn=collate_fn, persistent_workers=False)
         for batch in loader:
             yield epoch, batch
         epoch += 1
@@ -245,8 +268,8 @@ class TrainingDiverged(UserError):
 
 def fit_options(tc: dict, train, collate: Callable) -> dict:
     """``fit``'s keyword arguments that come straight from a config's ``train`` section."""
-    return {"batches": lambda epoch: infinite_loader(train, int(tc["batch_size"]), collate, int(tc["workers"]),
-                                                     int(tc["seed"]), epoch),
+    return {"batches": lambda epoch, skip=0: infinite_loader(train, int(tc["batch_size"]), collate,
+                                                             int(tc["workers"]), int(tc["seed"]), epoch, skip),
             "max_steps": int(tc["max_steps"]), "val_every": int(tc["val_every"]),
             "ckpt_every": int(tc["ckpt_every"]), "log_every": int(tc["log_every"]), "amp": bool(tc["amp"]),
             "clip_grad": float(tc["clip_grad"])}
@@ -259,10 +282,12 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
         clip_grad: float = 0.0, resume: bool = False, progress: bool = True, task: str = "") -> dict:
     """Train ``model`` for ``max_steps`` optimizer steps and write the run's files.
 
-    ``batches(start_epoch)`` yields ``(epoch, batch)``; ``loss_fn(model, batch)`` returns a dict
+    ``batches(start_epoch, skip)`` yields ``(epoch, batch)``, without the first ``skip`` batches of
+    ``start_epoch``; ``loss_fn(model, batch)`` returns a dict
     with ``"loss"`` (a scalar tensor) and parts to log, plus ``"n_images"`` (int) for throughput.
     Files in ``run_dir``: ``checkpoints/last.pt`` (model, optimizer, scheduler, scaler, step,
-    epoch, best, config; every ``ckpt_every`` steps and at the end), ``model.pt`` (the weights with
+    epoch, batches used in that epoch, torch RNG states, best, config; so a resume goes on
+    exactly, mid-epoch included; every ``ckpt_every`` steps and at the end), ``model.pt`` (the weights with
     the best ``validate_fn(model)[score_key]``; the last weights without validation), ``tb/``.
     Returns ``{"step", "best", "seconds", "images_per_s", "val_seconds"}``; ``seconds`` and
     ``images_per_s`` count training steps only (validation excluded), for this session.
@@ -276,6 +301,7 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
     use_amp = bool(amp) and device.type == "cuda"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     step, epoch, best = 0, 0, {"score": -math.inf, "step": None, "metrics": None}
+    used = 0  # batches of `epoch` used so far
     model.to(device)  # before loading optimizer state, which follows its parameters' device
     if resume:
         ck = torch_load(ckpt_path, "checkpoint to resume")
@@ -283,14 +309,24 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
         optimizer.load_state_dict(ck["optimizer"])
         scheduler.load_state_dict(ck["scheduler"])
         scaler.load_state_dict(ck["scaler"])
-        step, epoch, best = int(ck["step"]), int(ck["epoch"]) + 1, ck["best"]
+        step, best = int(ck["step"]), ck["best"]
+        if "epoch_batches" in ck:  # go on in the same epoch, after the batches it used, with its RNG
+            epoch, used = int(ck["epoch"]), int(ck["epoch_batches"])
+            torch.set_rng_state(ck["rng"]["torch"])
+            if ck["rng"]["cuda"] and torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(ck["rng"]["cuda"])
+        else:  # a checkpoint from before positions were saved: the next epoch
+            epoch = int(ck["epoch"]) + 1
         if step >= max_steps:
             warnings.warn(f"checkpoint is at step {step} >= max_steps {max_steps}; nothing to train")
 
     def save_checkpoint():
         atomic_torch_save({"model": model.state_dict(), "optimizer": optimizer.state_dict(),
                            "scheduler": scheduler.state_dict(), "scaler": scaler.state_dict(),
-                           "step": step, "epoch": epoch, "best": best, "config": config}, ckpt_path)
+                           "step": step, "epoch": epoch, "epoch_batches": used, "best": best, "config": config,
+                           "rng": {"torch": torch.get_rng_state(),
+                                   "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []}},
+                          ckpt_path)
 
     def save_model(metrics):
         atomic_torch_save({"task": task, "state_dict": model.state_dict(), "config": config, "step": step,
@@ -316,10 +352,12 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
     model.train()
     bar = tqdm(total=max_steps, initial=step, disable=not progress, desc=f"finetune {task}", dynamic_ncols=True)
     t0, n_images, last_good, val_seconds = time.perf_counter(), 0, (step if resume else None), 0.0
-    it = batches(epoch)
+    it = batches(epoch, used) if used else batches(epoch)
     try:
         while step < max_steps:
-            epoch, batch = next(it)
+            e, batch = next(it)
+            used = used + 1 if e == epoch else 1
+            epoch = e
             with torch.autocast(device_type=device.type, enabled=use_amp):
                 out = loss_fn(model, batch)
             loss = out["loss"]

@@ -7,6 +7,18 @@ to provide a gymnasium env with the same observation (``{"rgb"}``), actions and
 from alp.envs.doom_env import ACTION_NAMES, DoomEnv, make_env  # noqa: F401
 from alp.envs.scenes import SPLITS, resolve_scene, resolve_scenes  # noqa: F401
 
+ENV_ID = "alp/Doom-v0"  # gymnasium.make(ENV_ID, scenes=..., render_mode="rgb_array", ...)
+
+
+def _register() -> None:
+    import gymnasium as gym
+
+    if ENV_ID not in gym.registry:  # importing twice (or a reload) must not warn
+        gym.register(ENV_ID, entry_point="alp.envs.doom_env:DoomEnv", max_episode_steps=None)
+
+
+_register()
+
 
 def make_vector_env(env_cfg: dict | None, num_envs: int, seed: int = 0, **kw):
     from alp.envs.vector import DoomVectorEnv

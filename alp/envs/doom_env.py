@@ -95,13 +95,17 @@ class StepInfo(dict):
 class DoomEnv(gym.Env):
     """One ViZDoom instance; each episode draws a scene and a random reachable pose."""
 
-    metadata = {"render_modes": ["rgb_array"]}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 35}  # Doom runs 35 tics a second
 
     def __init__(self, scenes: str | list[str] = "train", resolution: str = "160x120", labels: bool = True,
                  max_steps: int = 512, forward_units: float = 16.0, turn_degrees: float = 30.0,
                  min_box_side: float = MIN_BOX_SIDE, min_fill: float = MIN_FILL, obs_size: str | None = None,
-                 seed: int | None = None):
+                 seed: int | None = None, render_mode: str | None = None):
         from alp.errors import UserError
+
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise UserError(f"render_mode {render_mode!r}; valid: {', '.join(self.metadata['render_modes'])} or None")
+        self.render_mode = render_mode
 
         self.scenes = resolve_scenes(scenes)
         self.resolution = resolution
@@ -258,7 +262,8 @@ class DoomEnv(gym.Env):
         return {"rgb": rgb}, info
 
     def render(self):
-        return self._last_rgb
+        """The last RGB observation, uint8 [H, W, 3] (render_mode "rgb_array"); None before reset()."""
+        return getattr(self, "_last_rgb", None)
 
     def close(self):
         if self._game is not None:

@@ -99,38 +99,3 @@ def bind_engine(game) -> None:
     if launcher is not None:
         os.environ[OWNER_ENV] = str(os.getpid())
         game.set_vizdoom_path(launcher)
-
-
-def descendants(pid: int) -> list[int]:
-    """Living (not zombie) processes below ``pid`` (Linux /proc), for checks and tests."""
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            text = stat.read_text()
-        except OSError:
-            continue
-        fields = text.rsplit(")", 1)[1].split()
-        if fields[0] == "Z":
-            continue
-        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    out, todo = [], [pid]
-    while todo:
-        for c in children.get(todo.pop(), []):
-            out.append(c)
-            todo.append(c)
-    return out
-
-
-def engine_processes(pids=None) -> list[int]:
-    """Living ViZDoom engine processes (all of them, or those among ``pids``)."""
-    engine = _real_engine()
-    out = []
-    for p in (pids if pids is not None else [int(d.name) for d in Path("/proc").glob("[0-9]*")]):
-        try:
-            exe = os.readlink(f"/proc/{p}/exe")
-            state = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if state != "Z" and os.path.realpath(exe) == os.path.realpath(engine):
-            out.append(p)
-    return out
