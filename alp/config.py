@@ -108,7 +108,7 @@ def _check_types(base: dict, update: dict, path: str = "") -> None:
     """Coerce or refuse override values whose type does not fit the base value's.
 
     Only numbers and booleans are checked (other keys, such as ``ppo.normalize_rewards``,
-    legitimately take several types): an int key takes whole numbers (``1e6`` becomes
+    legitimately take several types), and null passes: an int key takes whole numbers (``1e6`` becomes
     1000000, ``1.5`` is refused), a float key any number, a bool key true or false.
     Edits ``update`` in place.
     """
@@ -118,6 +118,8 @@ def _check_types(base: dict, update: dict, path: str = "") -> None:
         if isinstance(val, dict):
             if isinstance(old, dict):
                 _check_types(old, val, where)
+            continue
+        if val is None:  # null: "none" where a key allows it (e.g. train.val_max_images); checked at use
             continue
         is_num = isinstance(val, (int, float)) and not isinstance(val, bool)
         if isinstance(old, bool):

@@ -68,11 +68,13 @@ spec = json.loads(sys.argv[1])
 errfile = open(spec["errfile"], "w+")
 proc = subprocess.Popen(spec["cmd"], stdout=subprocess.DEVNULL, stderr=errfile)
 seen, t0 = set(), time.monotonic()
-def lines():
-    try:
-        return open(spec["wait_file"]).read().count("\n") if spec.get("wait_file") else 0
-    except OSError:
+def lines():  # lines of wait_file; -1 while it does not exist
+    if not spec.get("wait_file"):
         return 0
+    try:
+        return open(spec["wait_file"], "rb").read().count(b"\n")
+    except OSError:
+        return -1
 while time.monotonic() - t0 < spec["timeout"] and proc.poll() is None:
     seen.update(engine_processes(descendants(os.getpid())))
     if len(seen) >= spec["engines"] and lines() >= spec.get("wait_lines", 0):
@@ -249,6 +251,33 @@ def test_item6_item4_resume_with_a_mismatched_model_fails_in_one_line_and_leaves
     assert rec["alive"] == [], f"engines outlived the failed pretrain: {rec}"
 
 
+def test_pretrain_killed_with_sigkill_resumes_to_the_uninterrupted_run(chain, tmp_path):
+    """kill -9 once the first checkpoint is written, resume to update 5: the networks and
+    the dataset equal those of the uninterrupted 5-update run."""
+    run = tmp_path / "run"
+    rec = _harness(_alp("pretrain", "--config", "rnd_alp", "--out", str(run), "--max-updates", "5", *SMOKE,
+                        "log.progress=false"), engines=2, sig=signal.SIGKILL, wait_file=run / "checkpoint.pt")
+    assert rec["rc"] == -signal.SIGKILL and rec["alive"] == []
+    done = torch.load(run / "checkpoint.pt", weights_only=False)["update"]
+    assert 1 <= done < 5
+    assert main(["pretrain", "--config", "rnd_alp", "--out", str(run), "--resume", "--max-updates", str(5 - done),
+                 *SMOKE, "log.progress=false"]) == 0
+    a = torch.load(run / "checkpoint.pt", weights_only=False)
+    b = torch.load(chain["full"] / "checkpoint.pt", weights_only=False)
+    assert a["update"] == b["update"] == 5
+    for net, state in b["models"].items():
+        for k, v in state.items():
+            assert torch.equal(v, a["models"][net][k]), (net, k)
+    assert [r["meta"] for r in _journal(run / "dataset")] == [r["meta"] for r in _journal(chain["full"] / "dataset")]
+
+
+def test_item4_eval_policy_engine_dies_with_sigkill(chain):
+    rec = _harness(_alp("eval-policy", str(chain["full"]), "--checkpoint", "start", "--split", "test",
+                        "--episodes-per-scene", "2"), engines=1, sig=signal.SIGKILL)
+    assert rec["rc"] == -signal.SIGKILL and len(rec["seen"]) == 1
+    assert rec["alive"] == [], f"engines outlived eval-policy: {rec}"
+
+
 # ----------------------------------------------------------------------------- item 2: collect-eval resume
 
 @pytest.mark.parametrize("change, needle", [
@@ -331,13 +360,14 @@ def test_item7_finetune_resume_mid_epoch_is_exact(eval_set, tmp_path, monkeypatc
     with pytest.raises(_Killed):
         finetune("detect", cfg, tmp_path / "split", progress=False)
     monkeypatch.setattr(engine, "atomic_torch_save", real)
-    assert torch.load(tmp_path / "split" / "checkpoints" / "last.pt", weights_only=False)["epoch_batches"] > 0
+    killed_at = torch.load(tmp_path / "split" / "checkpoints" / "last.pt", weights_only=False)
     finetune("detect", cfg, tmp_path / "split", resume=True, progress=False)
     a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)
     b = torch.load(tmp_path / "split" / "checkpoints" / "last.pt", weights_only=False)
     assert a["step"] == b["step"] == 12
     for k, v in a["model"].items():
         assert torch.equal(v, b["model"][k]), k
+    assert killed_at["step"] == 5 and 0 < killed_at["epoch_batches"] < per_epoch
 
 
 def load_dataset_for(path):
@@ -354,9 +384,9 @@ def test_item9_gymnasium_make_check_env_and_render():
     import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
 
-    from alp.envs import ENV_ID
+    import alp.envs  # noqa: F401  (registers the env)
 
-    env = gym.make(ENV_ID, scenes="test", render_mode="rgb_array")
+    env = gym.make("alp/Doom-v0", scenes="test", render_mode="rgb_array")
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -460,3 +490,15 @@ def test_item6_evaluate_checks_its_out_before_computing(tmp_path, capsys, monkey
                  "--out", str(out)]) == 2
     _one_line_error(capsys, "--out")
     assert calls == [], "evaluate computed before checking --out"
+
+
+def test_item6_override_types_are_checked_and_whole_numbers_coerced():
+    from alp.config import ConfigError, load_config
+
+    cfg = load_config("rnd_alp", "smoke", ["total_frames=1e6", "ppo.lr=1"])
+    assert cfg["total_frames"] == 1_000_000 and isinstance(cfg["total_frames"], int)
+    assert cfg["ppo"]["lr"] == 1.0 and isinstance(cfg["ppo"]["lr"], float)
+    for bad, needle in [("seed=1.5", "an integer"), ("ppo.lr=abc", "a number"), ("collect.enabled=1", "true or false"),
+                        ("num_envs=true", "an integer")]:
+        with pytest.raises(ConfigError, match=needle):
+            load_config("rnd_alp", "smoke", [bad])

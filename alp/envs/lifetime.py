@@ -81,8 +81,9 @@ def engine_launcher() -> str | None:
     # /bin/sh, then python: a shebang line cannot hold a long or spaced interpreter path.
     script = f"#!/bin/sh\nexec {shlex.quote(sys.executable)} -S -c {shlex.quote(code)} \"$@\"\n"
     digest = hashlib.sha256(script.encode()).hexdigest()[:12]
-    folder = Path(tempfile.gettempdir()) / f"alp-{os.getuid()}"
-    folder.mkdir(mode=0o700, exist_ok=True)
+    folder = _exec_folder()
+    if folder is None:
+        return None
     path = folder / f"vizdoom-launcher-{digest}"
     if not path.is_file():
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
@@ -91,6 +92,20 @@ def engine_launcher() -> str | None:
         os.replace(tmp, path)
     _launcher = str(path)
     return _launcher
+
+
+def _exec_folder() -> Path | None:
+    """A private folder whose files may be executed: the temp dir's, else one in ~/.cache
+    (a temp dir may be mounted noexec); None if neither will do."""
+    for base in (Path(tempfile.gettempdir()), Path.home() / ".cache"):
+        folder = base / f"alp-{os.getuid()}"
+        try:
+            folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+            if not os.statvfs(folder).f_flag & os.ST_NOEXEC:
+                return folder
+        except OSError:
+            continue
+    return None
 
 
 def bind_engine(game) -> None:
