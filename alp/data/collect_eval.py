@@ -9,6 +9,7 @@ would.
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,7 @@ def collect_eval(env_cfg: dict, scenes: str | list[str], images_per_scene: int, 
                                         "seed": int(seed), "env": env_cfg}))
     if resume:
         _check_resume(Path(out), collection)
+    created = not Path(out).exists()
     writer = CocoWriter(out, info={**(info or {}), "collection": collection}, expected_images=total, resume=resume)
     done = writer.num_written
     env = make_env(env_cfg)
@@ -65,6 +67,11 @@ def collect_eval(env_cfg: dict, scenes: str | list[str], images_per_scene: int, 
                                      "seed": [seed, s, i], "source": "eval"})
                     k += 1
                     bar.update(1)
+    except BaseException:
+        if created and writer.num_written == 0:  # it never started (the engine failed): leave nothing
+            writer.abandon()
+            shutil.rmtree(out, ignore_errors=True)
+        raise
     finally:
         env.close()
     return writer.close()

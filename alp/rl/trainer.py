@@ -201,8 +201,9 @@ class Collector:
                   f"(they are collected again)", flush=True)
 
 
-# Keys a resume may change: how the run is shown and how many threads it uses, nothing it computes.
-RESUME_MAY_CHANGE = ("log.progress", "torch_threads", "learner_threads")
+# Keys a resume may change: how the run is shown, how often it saves, how many threads it
+# uses; nothing that the numbers it computes depend on.
+RESUME_MAY_CHANGE = ("log.progress", "log.checkpoint_every", "log.map_every", "torch_threads", "learner_threads")
 
 # (key, kind, minimum) of the values every run needs; kind int or float (a number).
 _NUMBERS = [("seed", int, None), ("num_envs", int, 1), ("env_groups", int, 1), ("total_frames", int, 1),
