@@ -251,13 +251,16 @@ def test_item6_item4_resume_with_a_mismatched_model_fails_in_one_line_and_leaves
     assert rec["alive"] == [], f"engines outlived the failed pretrain: {rec}"
 
 
-def test_pretrain_killed_with_sigkill_resumes_to_the_uninterrupted_run(chain, tmp_path):
-    """kill -9 once the first checkpoint is written, resume to update 5: the networks and
-    the dataset equal those of the uninterrupted 5-update run."""
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_pretrain_killed_resumes_to_the_uninterrupted_run(chain, tmp_path, sig):
+    """Killed once the first checkpoint is written (SIGKILL: at once; SIGTERM: pretrain saves a
+    checkpoint after the update and exits 130), then resumed to update 5: the networks and the
+    dataset equal those of the uninterrupted 5-update run."""
     run = tmp_path / "run"
     rec = _harness(_alp("pretrain", "--config", "rnd_alp", "--out", str(run), "--max-updates", "5", *SMOKE,
-                        "log.progress=false"), engines=2, sig=signal.SIGKILL, wait_file=run / "checkpoint.pt")
-    assert rec["rc"] == -signal.SIGKILL and rec["alive"] == []
+                        "log.progress=false"), engines=2, sig=sig, wait_file=run / "checkpoint.pt")
+    assert rec["rc"] == (-signal.SIGKILL if sig == signal.SIGKILL else 130), rec["stderr"]
+    assert rec["alive"] == []
     done = torch.load(run / "checkpoint.pt", weights_only=False)["update"]
     assert 1 <= done < 5
     assert main(["pretrain", "--config", "rnd_alp", "--out", str(run), "--resume", "--max-updates", str(5 - done),
@@ -332,22 +335,42 @@ class _Killed(Exception):
     pass
 
 
-def test_item7_finetune_resume_mid_epoch_is_exact(eval_set, tmp_path, monkeypatch):
+FT_OVER = ["train.max_steps=12", "train.ckpt_every=5"]
+
+
+@pytest.fixture(scope="module")
+def ft_full(eval_set, tmp_path_factory):
+    """An uninterrupted smoke fine-tune (12 steps, checkpoints at 5 and 10) and its config."""
+    from alp.config import load_config
+    from alp.downstream.commands import finetune
+
+    cfg = load_config("detect", "smoke", [f"data={eval_set}", "init=scratch", *FT_OVER])
+    run = tmp_path_factory.mktemp("ft") / "full"
+    finetune("detect", cfg, run, progress=False)
+    return cfg, run
+
+
+def _same_weights(a: Path, b: Path) -> None:
+    a = torch.load(a / "checkpoints" / "last.pt", weights_only=False)
+    b = torch.load(b / "checkpoints" / "last.pt", weights_only=False)
+    assert a["step"] == b["step"] == 12
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+
+
+def test_item7_finetune_resume_mid_epoch_is_exact(eval_set, ft_full, tmp_path, monkeypatch):
     """Killed right after the step-5 checkpoint, in the middle of an epoch, the resumed run
     ends with the weights of an uninterrupted one (same batches, same flips, same samplers)."""
-    from alp.config import load_config
     from alp.downstream import engine
     from alp.downstream.commands import finetune
     from alp.downstream.detection import drop_empty
 
-    over = [f"data={eval_set}", "init=scratch", "train.max_steps=12", "train.ckpt_every=5"]
-    cfg = load_config("detect", "smoke", over)
+    cfg, full = ft_full
     tc = cfg["train"]
     train, _ = engine.split_train_val(load_dataset_for(eval_set), float(tc["val_fraction"]), int(tc["seed"]),
                                       tc["val_max_images"])
     per_epoch = len(drop_empty(train)) // int(tc["batch_size"])
     assert per_epoch > 1 and 5 % per_epoch, f"step 5 must fall inside an epoch ({per_epoch} batches per epoch)"
-    finetune("detect", cfg, tmp_path / "full", progress=False)
 
     real = engine.atomic_torch_save
 
@@ -362,12 +385,20 @@ def test_item7_finetune_resume_mid_epoch_is_exact(eval_set, tmp_path, monkeypatc
     monkeypatch.setattr(engine, "atomic_torch_save", real)
     killed_at = torch.load(tmp_path / "split" / "checkpoints" / "last.pt", weights_only=False)
     finetune("detect", cfg, tmp_path / "split", resume=True, progress=False)
-    a = torch.load(tmp_path / "full" / "checkpoints" / "last.pt", weights_only=False)
-    b = torch.load(tmp_path / "split" / "checkpoints" / "last.pt", weights_only=False)
-    assert a["step"] == b["step"] == 12
-    for k, v in a["model"].items():
-        assert torch.equal(v, b["model"][k]), k
+    _same_weights(full, tmp_path / "split")
     assert killed_at["step"] == 5 and 0 < killed_at["epoch_batches"] < per_epoch
+
+
+def test_finetune_killed_with_sigkill_resumes_to_the_uninterrupted_run(eval_set, ft_full, tmp_path):
+    """The command itself, killed by SIGKILL once its first checkpoint is on disk, then `--resume`d."""
+    _, full = ft_full
+    run = tmp_path / "run"
+    rec = _harness(_alp("finetune", "detect", "--data", str(eval_set), "--init", "scratch", "--out", str(run),
+                        *SMOKE, "--no-progress", *FT_OVER), engines=0, sig=signal.SIGKILL,
+                   wait_file=run / "checkpoints" / "last.pt")
+    assert rec["rc"] == -signal.SIGKILL, rec["stderr"]
+    assert main(["finetune", "detect", "--out", str(run), "--resume", "--no-progress"]) == 0
+    _same_weights(full, run)
 
 
 def load_dataset_for(path):

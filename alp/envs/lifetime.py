@@ -12,6 +12,10 @@ on themselves (:func:`die_with_parent`). The engine is started through a small l
 the same arguments, so the engine itself is unchanged. ViZDoom's launching thread waits
 for the engine as long as it runs, so the signal comes exactly when the owner goes.
 
+The kernel ties the signal to the creating *thread*: a vector env made by a thread that
+ends while the env is still in use (by another thread) would lose its workers. alp makes
+its envs in the thread that uses them.
+
 Elsewhere than Linux both are no-ops (the engine is started directly, as before).
 """
 from __future__ import annotations
