@@ -24,4 +24,5 @@ def eval_set(tmp_path_factory):
     from alp.data.collect_eval import collect_eval
 
     out = tmp_path_factory.mktemp("eval") / "test"
-    return collect_eval({}, "test", 3, out, seed=7, progress=False)
+    # Uniform views (min_instances=0): the set keeps images without any instance too.
+    return collect_eval({}, "test", 3, out, seed=7, progress=False, min_instances=0)

@@ -140,7 +140,7 @@ def killed_collection(tmp_path_factory):
     """collect-eval killed with SIGKILL after its first image: the harness record and the partial dataset."""
     out = tmp_path_factory.mktemp("killed") / "test"
     rec = _harness(_alp("collect-eval", "--split", "test", "--images-per-scene", "3", "--out", str(out), *SMOKE,
-                        "seed=7"), engines=1, sig=signal.SIGKILL, wait_file=out / "journal.jsonl", wait_lines=2)
+                        "seed=7", "min_instances=0"), engines=1, sig=signal.SIGKILL, wait_file=out / "journal.jsonl", wait_lines=2)
     return rec, out
 
 
@@ -202,8 +202,11 @@ def test_item3_no_duplicate_frames_after_restoring_an_earlier_checkpoint(chain):
     got, want = _journal(run / "dataset"), _journal(full / "dataset")
     assert len(got) == chain["second_images"] == len(want)
     assert [r["meta"] for r in got] == [r["meta"] for r in want]
-    digests = [(run / "dataset" / r["image"]["file_name"]).read_bytes() for r in got]
-    assert len(set(digests)) == len(digests), "duplicate frames in the dataset"
+    # No frame was written twice. (Pixels cannot tell: in the static world two poses can
+    # render the same view, and the uninterrupted run has such pairs too.)
+    import json as _json
+    keys = [_json.dumps(r["meta"], sort_keys=True) for r in got]
+    assert len(set(keys)) == len(keys), "duplicate frames in the dataset"
     for r in got:
         name = r["image"]["file_name"]
         assert (run / "dataset" / name).read_bytes() == (full / "dataset" / name).read_bytes()
@@ -295,7 +298,7 @@ def test_item2_collect_eval_resume_refuses_changed_values(killed_collection, tmp
     shutil.copytree(partial, out)
     before = sorted(p.name for p in (out / "rgb").iterdir())
     args = ["collect-eval", "--split", "test", "--images-per-scene", "3", "--out", str(out), "--resume", *SMOKE,
-            "seed=7"]
+            "seed=7", "min_instances=0"]
     if change[0].startswith("--"):
         args[args.index("--images-per-scene") + 1] = change[1]
     else:
@@ -310,7 +313,7 @@ def test_item2_collect_eval_resume_refuses_another_split(killed_collection, tmp_
     out = tmp_path / "test"
     shutil.copytree(partial, out)
     assert main(["collect-eval", "--split", "train", "--images-per-scene", "3", "--out", str(out), "--resume",
-                 *SMOKE, "seed=7"]) == 2
+                 *SMOKE, "seed=7", "min_instances=0"]) == 2
     _one_line_error(capsys, "scenes")
 
 
@@ -321,7 +324,7 @@ def test_item2_collect_eval_resume_with_the_same_values_completes(killed_collect
     out = tmp_path / "test"
     shutil.copytree(partial, out)
     assert main(["collect-eval", "--split", "test", "--images-per-scene", "3", "--out", str(out), "--resume",
-                 *SMOKE, "seed=7"]) == 0
+                 *SMOKE, "seed=7", "min_instances=0"]) == 0
     a = json.loads((out / "annotations.json").read_text())
     b = json.loads((eval_set / "annotations.json").read_text())
     assert len(a["images"]) == 15 and a["images"] == b["images"] and a["annotations"] == b["annotations"]
@@ -464,8 +467,8 @@ def test_item10_alp_check_finds_a_garbage_png_and_a_wrong_box(eval_set, tmp_path
     assert main(["check", str(tmp_path / "ds"), "--no-progress"]) == 1
     out = capsys.readouterr().out.splitlines()
     assert len(out) == 2, out
-    assert str(bad) in out[0] and "corrupt" in out[0]
-    assert f"annotation id {coco['annotations'][0]['id']}" in out[1] and "bbox" in out[1]
+    assert any(str(bad) in line and "corrupt" in line for line in out), out
+    assert any(f"annotation id {coco['annotations'][0]['id']}" in line and "bbox" in line for line in out), out
 
 
 def test_item10_evaluate_fails_in_one_line_on_an_unreadable_image(eval_set, tiny_detector, tmp_path, capsys):

@@ -34,7 +34,7 @@ def eval_poses(scene: str, scene_index: int, n: int, seed: int) -> list[tuple[fl
 
 
 def collect_eval(env_cfg: dict, scenes: str | list[str], images_per_scene: int, out: str | Path, seed: int,
-                 resume: bool = False, info: dict | None = None, progress: bool = True, min_instances: int = 0,
+                 resume: bool = False, info: dict | None = None, progress: bool = True, min_instances: int = 1,
                  max_draws: int = 50) -> Path:
     """Write a COCO dataset of ``images_per_scene`` random-pose frames for each scene.
 
