@@ -16,7 +16,8 @@ COMMAND_MODULES = [
     "alp.bench",                # bench env|pretrain|finetune
     "alp.rl.commands",          # pretrain, eval-policy
     "alp.downstream.commands",  # finetune, evaluate, show-predictions
-    "alp.pipeline",             # smoke (the README's main job)
+    "alp.pipeline",             # smoke (one method end to end)
+    "alp.reproduce.commands",   # reproduce (the README's main job: the paper's tables)
 ]
 
 

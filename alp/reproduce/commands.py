@@ -1,0 +1,131 @@
+"""``alp reproduce``: the paper's tables at a scale, cached node by node, and a report beside the paper's."""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+from alp.errors import UserError
+
+DEFAULT_SEEDS = {"smoke": 1, "cpu": 3, "paper": 3}
+
+
+def default_cache() -> Path:
+    """``$ALP_CACHE``, else ``~/.cache/alp/reproduce``: outside the work tree, kept across sessions."""
+    return Path(os.environ.get("ALP_CACHE") or Path.home() / ".cache" / "alp" / "reproduce")
+
+
+def _tables(only: list[str] | None) -> list[str]:
+    from alp.reproduce.tables import TABLES
+
+    if not only:
+        return list(TABLES)
+    out = []
+    for t in only:
+        tid = t.upper()
+        if tid not in TABLES:
+            raise UserError(f"--only {t}: unknown table; valid: {', '.join(TABLES)}")
+        out.append(tid)
+    return list(dict.fromkeys(out))
+
+
+def _weights(items: list[str]) -> dict[str, str]:
+    out = {}
+    for item in items or []:
+        name, sep, path = item.partition("=")
+        if not sep or not path:
+            raise UserError(f"--weights {item!r} must look like NAME=PATH, e.g. imagenet=resnet18.pth")
+        out[name] = path
+    return out
+
+
+def _methods(arg: str | None) -> set[str] | None:
+    if not arg:
+        return None
+    from alp.reproduce.tables import FIXED_REPRESENTATIONS, METHODS
+
+    names = {m.strip() for m in arg.split(",") if m.strip()}
+    bad = sorted(names - set(METHODS) - set(FIXED_REPRESENTATIONS))
+    if bad:
+        raise UserError(f"--methods: unknown {', '.join(bad)}; valid: {', '.join([*METHODS, *FIXED_REPRESENTATIONS])}")
+    return names
+
+
+def run_reproduce(args) -> int:
+    from alp.reproduce.graph import Planner, parse_overrides, plan_to_json
+    from alp.reproduce.launch import run_plan
+    from alp.reproduce.report import build_report, sync_results
+
+    # `--only T1 T3 detect.train.max_steps=20`: argparse gives the overrides to --only.
+    args.overrides = [*[t for t in args.only or [] if "=" in t], *args.overrides]
+    args.only = [t for t in args.only or [] if "=" not in t]
+    results = Path(args.results or f"docs/results-{args.scale}")
+    if args.report_only:
+        md, html = build_report(results)
+        print(f"alp reproduce: report rebuilt from {results}: {md} ({html})")
+        return 0
+    seeds = args.seeds if args.seeds is not None else DEFAULT_SEEDS[args.scale]
+    if seeds < 1:
+        raise UserError(f"--seeds {seeds}; valid: 1 or more")
+    cache = Path(args.cache) if args.cache else default_cache()
+    planner = Planner(args.scale, seeds, cache.resolve(), parse_overrides(args.overrides), _weights(args.weights))
+    plan = planner.plan(_tables(args.only), _methods(args.methods))
+    for tid, rows in plan.rows.items():
+        for r in rows:
+            if r["status"] != "ok":
+                print(f"  {tid} {r['label']}: {r['status']}")
+    if args.dry_run:
+        from alp.reproduce.launch import _prepare
+
+        done = _prepare(plan, cache.resolve())
+        for name, n in plan.nodes.items():
+            print(f"  {'cached ' if done[name] else 'to run '} {name}  [{n.key}]")
+        return 0
+    t0 = time.time()
+    summary = run_plan(plan, cache.resolve(), jobs=args.jobs, launcher=args.launcher)
+    run = {**summary.to_json(), "jobs": args.jobs, "launcher": args.launcher, "cache": str(cache.resolve())}
+    from alp.reproduce.node import write_json
+
+    write_json(run, cache / "last_run.json")
+    plan_json = plan_to_json(plan)
+    sync_results(plan_json, cache.resolve(), results, run)
+    md, html = build_report(results)
+    print(f"alp reproduce ({args.scale}, {seeds} seed(s)): {len(summary.executed)} nodes run, "
+          f"{len(summary.cached)} from the cache, {len(summary.failed)} failed, {len(summary.skipped)} skipped "
+          f"in {time.time() - t0:.0f} s.\nReport: {md.resolve()}\n        {html.resolve()}")
+    return 1 if summary.failed or summary.skipped else 0
+
+
+def add_commands(sub) -> None:
+    from alp.reproduce.graph import OVERRIDE_TARGETS
+    from alp.reproduce.launch import LAUNCHERS
+    from alp.reproduce.tables import TABLES
+
+    p = sub.add_parser(
+        "reproduce", help="the paper's tables: every pretraining, fine-tune and evaluation they need, and a report",
+        description="Run the nodes the requested tables need (evaluation sets, pretraining runs, fine-tunes, "
+                    "evaluations), each cached under a key of its config, inputs and code, and write report.md "
+                    "beside the paper's numbers. A rerun serves finished nodes from the cache and resumes "
+                    "interrupted ones. Tables: " + "; ".join(f"{t.id} {t.title}" for t in TABLES.values()),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--scale", choices=["smoke", "cpu", "paper"], default="smoke")
+    p.add_argument("--seeds", type=int, default=None, help="seeds per row (default: 1 at smoke, 3 at cpu/paper)")
+    p.add_argument("--only", nargs="+", metavar="TABLE", help=f"tables to run ({', '.join(TABLES)}); default all")
+    p.add_argument("--methods", default=None,
+                   help="comma list: keep only rows whose representation and data are among these")
+    p.add_argument("--cache", default=None, help="cache dir (default $ALP_CACHE or ~/.cache/alp/reproduce)")
+    p.add_argument("--results", default=None, help="where the small results and report go "
+                                                   "(default docs/results-SCALE)")
+    p.add_argument("--report-only", action="store_true", help="rebuild the report from --results alone")
+    p.add_argument("--jobs", type=int, default=1, help="nodes run at once (processes)")
+    p.add_argument("--launcher", choices=LAUNCHERS, default="local",
+                   help="local processes, or Ray tasks (a Ray cluster from RAY_ADDRESS, else a local one)")
+    p.add_argument("--weights", action="append", metavar="NAME=PATH", default=[],
+                   help="a weights file, repeatable: imagenet=PATH, imagenet_simclr=PATH (rows that need one "
+                        "say so)")
+    p.add_argument("--dry-run", action="store_true", help="list the nodes (cached or to run) and stop")
+    p.add_argument("overrides", nargs="*", metavar="TARGET.key=value",
+                   help=f"config overrides; TARGET: {', '.join(OVERRIDE_TARGETS)} or a method name "
+                        "(e.g. detect.train.max_steps=20 rnd_alp.ppo.lr=1e-4)")
+    p.set_defaults(func=run_reproduce)

@@ -1,0 +1,168 @@
+"""Run a plan's nodes: each in its own process, in dependency order, ``jobs`` at a time.
+
+Two launchers, both existing libraries rather than a scheduler of our own:
+
+- ``local``: the standard library's ``graphlib.TopologicalSorter`` hands out the nodes whose
+  inputs are done; a ``concurrent.futures`` thread pool starts each as a process
+  (``python -m alp.reproduce.node``) and waits for it.
+- ``ray``: one Ray task per node, given its inputs' task refs, so Ray's own scheduler orders
+  them and spreads them over the machines of a Ray cluster (``ray start --head`` on one,
+  ``ray start --address ...`` on the others, ``RAY_ADDRESS`` set; a local one is started when
+  none is). Optional: ``pip install 'alp[ray]'``.
+
+A node that fails does not stop the others; the nodes below it are skipped.
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import graphlib
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from alp.errors import UserError
+from alp.reproduce.graph import Plan
+from alp.reproduce.node import read_result, write_json
+
+LAUNCHERS = ("local", "ray")
+
+
+@dataclass
+class RunSummary:
+    executed: list[str] = field(default_factory=list)
+    cached: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    skipped: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def to_json(self) -> dict:
+        return {"executed": self.executed, "cached": self.cached, "failed": self.failed, "skipped": self.skipped,
+                "seconds": round(self.seconds, 1)}
+
+
+def run_node_process(cache: str, node_dir: str) -> tuple[bool, str, float]:
+    """Run one node as a child process; (ok, last lines of its log, seconds). The child stops
+    when this process dies (see ``alp.reproduce.node``), so a killed run leaves no node running."""
+    t0 = time.time()
+    d = Path(cache) / node_dir
+    env = {**os.environ, "ALP_REPRODUCE_PARENT": str(os.getpid()), "PYTHONUNBUFFERED": "1"}
+    with open(d / "log.txt", "a") as log:
+        log.write(f"\n==== {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()}\n")
+        log.flush()
+        rc = subprocess.call([sys.executable, "-m", "alp.reproduce.node", cache, node_dir], stdout=log,
+                             stderr=subprocess.STDOUT, env=env)
+    if rc == 0:
+        return True, "", time.time() - t0
+    tail = [ln for ln in (d / "log.txt").read_text(errors="replace").splitlines() if ln.strip()][-3:]
+    return False, f"exit {rc}: " + " | ".join(tail), time.time() - t0
+
+
+def _prepare(plan: Plan, cache: Path) -> dict[str, bool]:
+    """Write each node's node.json; return which nodes are done already."""
+    done = {}
+    for name, n in plan.nodes.items():
+        d = cache / n.dir
+        d.mkdir(parents=True, exist_ok=True)
+        if not (d / "node.json").is_file() or json.loads((d / "node.json").read_text()) != n.to_json():
+            write_json(n.to_json(), d / "node.json")
+        done[name] = read_result(d, n.key) is not None
+    return done
+
+
+def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", log=print) -> RunSummary:
+    if launcher not in LAUNCHERS:
+        raise UserError(f"--launcher {launcher!r}; valid: {', '.join(LAUNCHERS)}")
+    if jobs < 1:
+        raise UserError(f"--jobs {jobs}; valid: 1 or more")
+    t0 = time.time()
+    cache = Path(cache)
+    done = _prepare(plan, cache)
+    summary = RunSummary(cached=[n for n, ok in done.items() if ok])
+    todo = [n for n, ok in done.items() if not ok]
+    log(f"alp reproduce: {len(plan.nodes)} nodes, {len(summary.cached)} from the cache, {len(todo)} to run "
+        f"({launcher}, jobs {jobs})")
+    if todo:
+        (_run_ray if launcher == "ray" else _run_local)(plan, cache, jobs, done, summary, log)
+    summary.seconds = time.time() - t0
+    return summary
+
+
+def _report(name: str, ok: bool, msg: str, summary: RunSummary, log, seconds: float, count: str) -> None:
+    if ok:
+        summary.executed.append(name)
+        log(f"  [{count}] done {name} ({seconds:.0f} s)")
+    else:
+        summary.failed[name] = msg
+        log(f"  [{count}] FAILED {name}: {msg}")
+
+
+def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log) -> None:
+    ts = graphlib.TopologicalSorter({n: plan.nodes[n].deps for n in plan.nodes})
+    ts.prepare()
+    bad: set[str] = set()  # failed or skipped
+    total = sum(not v for v in done.values())
+    running: dict[cf.Future, str] = {}
+    with cf.ThreadPoolExecutor(max_workers=jobs) as pool:
+        while ts.is_active():
+            for name in ts.get_ready():
+                if done[name]:
+                    ts.done(name)
+                elif bad & set(plan.nodes[name].deps):
+                    bad.add(name)
+                    summary.skipped.append(name)
+                    ts.done(name)
+                else:
+                    fut = pool.submit(run_node_process, str(cache), plan.nodes[name].dir)
+                    running[fut] = name
+            if not running:
+                continue  # nodes were marked done or skipped: ask for the next ready ones
+            finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
+            for fut in finished:
+                name = running.pop(fut)
+                ok, msg, seconds = fut.result()
+                if not ok:
+                    bad.add(name)
+                count = f"{len(summary.executed) + len(summary.failed) + 1}/{total}"
+                _report(name, ok, msg, summary, log, seconds, count)
+                ts.done(name)
+
+
+def _run_ray(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--launcher ray needs Ray: pip install 'alp[ray]'") from None
+    if not ray.is_initialized():
+        # RAY_ADDRESS (or `ray start`) selects a cluster; without one Ray starts a local one of `jobs` CPUs.
+        ray.init(address=os.environ.get("RAY_ADDRESS"), num_cpus=None if os.environ.get("RAY_ADDRESS") else jobs,
+                 include_dashboard=False, log_to_driver=False)
+
+    @ray.remote(num_cpus=1, max_retries=0)
+    def node_task(cache_s: str, node_dir: str, *inputs: tuple) -> tuple[bool, str, float]:
+        if not all(i[0] for i in inputs):
+            return False, "skipped", 0.0
+        return run_node_process(cache_s, node_dir)
+
+    refs: dict[str, object] = {}
+    for name in graphlib.TopologicalSorter({n: plan.nodes[n].deps for n in plan.nodes}).static_order():
+        if done[name]:
+            continue
+        deps = [refs[d] for d in plan.nodes[name].deps if d in refs]
+        refs[name] = node_task.remote(str(cache), plan.nodes[name].dir, *deps)
+        log(f"  submitted {name}")
+    names = {ref: n for n, ref in refs.items()}
+    pending = list(refs.values())
+    total = len(pending)
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        name = names[ready[0]]
+        ok, msg, seconds = ray.get(ready[0])
+        if msg == "skipped":
+            summary.skipped.append(name)
+            continue
+        count = f"{len(summary.executed) + len(summary.failed) + len(summary.skipped) + 1}/{total}"
+        _report(name, ok, msg, summary, log, seconds, count)

@@ -1,0 +1,322 @@
+"""``report.md`` (and ``report.html``) from the small results of a grid.
+
+Everything here reads the results directory only (``docs/results-SCALE/``): ``plan.json``
+(tables, rows and their status, nodes), ``nodes/*.json`` (each finished node's result),
+``figures/`` and ``paper_results.csv``. So ``alp reproduce --report-only`` rebuilds the same
+report from committed files, without the cache. The part above "Time and machine" depends
+on the numbers only; that section says how long each node took, where, and what the last
+run did.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+from alp.reproduce import tables as T
+
+TIMING_HEADING = "## Time and machine"
+APPENDIX_CSV = Path(__file__).parent / "paper_appendix.csv"
+PAPER_CSV_NAME = "paper_results.csv"
+
+
+def flat(name: str) -> str:
+    return name.replace("/", "__").replace("@", "_on_")
+
+
+# ----------------------------------------------------------------------------- results dir
+
+
+def find_paper_csv() -> Path | None:
+    """``$ALP_PAPER_RESULTS``, or the project's ``../shared/paper/results.csv`` beside the checkout."""
+    env = os.environ.get("ALP_PAPER_RESULTS")
+    if env:
+        return Path(env)
+    p = Path(__file__).resolve().parents[3] / "shared" / "paper" / "results.csv"
+    return p if p.is_file() else None
+
+
+def sync_results(plan_json: dict, cache: Path, results: Path, run: dict | None = None) -> None:
+    """Copy each finished node's result and files from the cache into ``results``, with the plan."""
+    from alp.reproduce.node import read_result, write_json
+
+    (results / "nodes").mkdir(parents=True, exist_ok=True)
+    (results / "figures").mkdir(parents=True, exist_ok=True)
+    for name, n in plan_json["nodes"].items():
+        res = read_result(cache / n["dir"], n["key"])
+        if res is None:
+            continue
+        for f in res.get("files", []):
+            src = cache / n["dir"] / f
+            if src.is_file():
+                shutil.copyfile(src, results / "figures" / f"{flat(name)}-{f}")
+        write_json(res, results / "nodes" / f"{flat(name)}.json")
+    write_json(plan_json, results / "plan.json")
+    if run is not None:
+        write_json(run, results / "run.json")
+    src = find_paper_csv()
+    if src is not None and src.is_file():
+        shutil.copyfile(src, results / PAPER_CSV_NAME)
+
+
+def load_paper(results: Path) -> dict:
+    """(table, representation, data, split, csv task) -> value, from the paper's CSVs."""
+    out = {}
+    for p in (results / PAPER_CSV_NAME, find_paper_csv(), APPENDIX_CSV):
+        if p is None or not Path(p).is_file():
+            continue
+        with open(p, newline="") as f:
+            for r in csv.DictReader(f):
+                k = (r["table"], r["representation"], r["downstream_data"], r["split"], r["task"])
+                out.setdefault(k, float(r["value"]))
+    return out
+
+
+class Results:
+    def __init__(self, results: Path):
+        self.dir = Path(results)
+        if not (self.dir / "plan.json").is_file():
+            from alp.errors import UserError
+            raise UserError(f"{self.dir} holds no plan.json: run `alp reproduce` first (it writes the results there)")
+        self.plan = json.loads((self.dir / "plan.json").read_text())
+        self.nodes: dict[str, dict] = {}
+        for name in self.plan["nodes"]:
+            p = self.dir / "nodes" / f"{flat(name)}.json"
+            if p.is_file():
+                res = json.loads(p.read_text())
+                if res.get("key") == self.plan["nodes"][name]["key"]:
+                    self.nodes[name] = res
+        run = self.dir / "run.json"
+        self.run = json.loads(run.read_text()) if run.is_file() else {}
+        self.paper = load_paper(self.dir)
+
+    def figure(self, name: str, file: str) -> str | None:
+        rel = f"figures/{flat(name)}-{file}"
+        return rel if name in self.nodes and (self.dir / rel).is_file() else None
+
+    def values(self, row: dict, column: str) -> dict[str, list[float]]:
+        """split -> our values over seeds of one row and column."""
+        task, key, _, _ = T.COLUMNS[column]
+        out: dict[str, list[float]] = {s: [] for s in T.SPLITS}
+        for s in range(self.plan["seeds"]):
+            for split in T.SPLITS:
+                res = self.nodes.get(row["evaluate"].get(f"{task}/{split}/{s}", ""))
+                v = res["summary"]["metrics"].get(key) if res else None
+                if v is not None:
+                    out[split].append(float(v))
+        return out
+
+
+# ----------------------------------------------------------------------------- numbers
+
+
+def mean_std(v: list[float]) -> tuple[float | None, float | None]:
+    if not v:
+        return None, None
+    m = sum(v) / len(v)
+    sd = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1)) if len(v) > 1 else None
+    return m, sd
+
+
+def _fmt(v: float | None, column: str) -> str:
+    if v is None:
+        return "—"
+    return f"{v:.3f}" if column == "DepEst" else f"{v:.1f}"
+
+
+def _cell(v: list[float], column: str, seeds: int) -> str:
+    m, sd = mean_std(v)
+    if m is None:
+        return "—"
+    s = _fmt(m, column) + (f" ± {_fmt(sd, column)}" if sd is not None else "")
+    return s + (f" ({len(v)}/{seeds})" if len(v) < seeds else "")
+
+
+def _paper_value(res: Results, table: T.Table, row: T.Row, split: str, column: str) -> float | None:
+    t, rep, data = row.paper
+    return res.paper.get((t, rep, data, split, T.COLUMNS[column][2]))
+
+
+def table_section(res: Results, table: T.Table) -> list[str]:
+    rows = res.plan["rows"].get(table.id, [])
+    seeds = res.plan["seeds"]
+    head = ["Method"]
+    for split in T.SPLITS:
+        for c in table.columns:
+            head += [f"{split.title()} {c}", "paper"]
+    lines = [f"## {table.id}: {table.title}", ""]
+    if table.note:
+        lines += [f"*{table.note}*", ""]
+    lines += ["| " + " | ".join(head + ["note"]) + " |", "|" + "---|" * (len(head) + 1)]
+    by_label = {r.label: r for r in table.rows}
+    for entry in rows:
+        row = by_label[entry["label"]]
+        cells = [entry["label"]]
+        vals = {c: res.values(entry, c) for c in table.columns}
+        for split in T.SPLITS:
+            for c in table.columns:
+                cells += [_cell(vals[c][split], c, seeds), _fmt(_paper_value(res, table, row, split, c), c)]
+        note = "" if entry["status"] == "ok" else entry["status"]
+        if entry["status"] == "ok" and not any(vals[c][s] for c in table.columns for s in T.SPLITS):
+            note = "not run yet (or failed: see the time section)"
+        cells.append(note.replace("|", "/"))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", *ordering_lines(res, table, rows), ""]
+    return lines
+
+
+def ordering_lines(res: Results, table: T.Table, rows: list[dict]) -> list[str]:
+    """Whether each of the paper's comparisons held here, per column, against the seed spread."""
+    by_label = {r.label: r for r in table.rows}
+    entries = {e["label"]: e for e in rows}
+    held = total = beyond = 0
+    details = []
+    for a, b in table.comparisons:
+        if a not in entries or b not in entries:
+            continue
+        parts = []
+        for split in T.SPLITS:
+            for c in table.columns:
+                sign = 1 if T.COLUMNS[c][3] else -1
+                pa, pb = (_paper_value(res, table, by_label[x], split, c) for x in (a, b))
+                va, vb = res.values(entries[a], c)[split], res.values(entries[b], c)[split]
+                ma, sa = mean_std(va)
+                mb, sb = mean_std(vb)
+                if pa is None or pb is None or ma is None or mb is None:
+                    continue
+                d_ours, d_paper = sign * (ma - mb), sign * (pa - pb)
+                total += 1
+                ok = (d_ours > 0) == (d_paper > 0)
+                held += ok
+                spread = math.sqrt((sa ** 2 + sb ** 2) / 2) if sa is not None and sb is not None else None
+                if spread and abs(d_ours) > 2 * spread:
+                    beyond += 1
+                sp = f", {abs(d_ours) / spread:.1f} seed std" if spread else ""
+                parts.append(f"{split} {c} {d_ours:+.{3 if c == 'DepEst' else 1}f}{sp} "
+                             f"(paper {d_paper:+.{3 if c == 'DepEst' else 1}f}){'' if ok else ' ✗'}")
+        if parts:
+            details.append(f"  - {a} vs {b} (+ = {a} better): " + "; ".join(parts))
+    if not total:
+        return ["**Paper's ordering:** nothing to compare yet (rows missing on this scale)."]
+    spread_note = (f"{beyond} of {total} differences exceed 2 seed std" if res.plan["seeds"] > 1
+                   else "one seed: no spread to judge the margins by")
+    return [f"**Paper's ordering:** held in {held} of {total} comparisons (column by column; {spread_note}).",
+            "", *details]
+
+
+# ----------------------------------------------------------------------------- other sections
+
+
+def methods_section(res: Results) -> list[str]:
+    lines = ["## Each method's data and exploration", "",
+             "Coverage: share of reachable floor near the path, on fixed test-scene episodes of the final policy "
+             "(`alp eval-policy`), and over the training episodes. Objects: labelled instances in the method's "
+             "dataset.", "",
+             "| Method | test coverage (eval-policy) | training coverage | labelled images | objects per image "
+             "| images with objects |", "|---|---|---|---|---|---|"]
+    figs = []
+    for name, m in res.plan["methods"].items():
+        pol = [res.nodes[n]["summary"]["coverage_mean"] for n in m["policy"] if n in res.nodes]
+        pre = [res.nodes[n]["summary"] for n in m["pretrain"] if n in res.nodes]
+        tr = [p["training_coverage"]["mean"] for p in pre if p.get("training_coverage")]
+        ds = [p["dataset"] for p in pre if p.get("dataset")]
+
+        def ms(v, f=".3f"):
+            mm, sd = mean_std(v)
+            return "—" if mm is None else format(mm, f) + (f" ± {format(sd, f)}" if sd is not None else "")
+        lines.append(f"| {m['label']} | {ms(pol)} | {ms(tr)} | {ms([d['images'] for d in ds], '.0f')} | "
+                     f"{ms([d['objects_per_image'] for d in ds if d['objects_per_image'] is not None], '.2f')} | "
+                     f"{ms([d['images_with_objects'] for d in ds], '.0f')} |")
+        for node, file, what in ((m["policy"][0], "policy.png", "trajectories on test episodes"),
+                                 (m["pretrain"][0], "learning.png", "learning curves"),
+                                 (m["pretrain"][0], "trajectories_training.png", "latest training episodes")):
+            f = res.figure(node, file)
+            if f:
+                figs.append(f"![{m['label']}: {what}]({f})")
+    lines += ["", "### Trajectory maps and learning curves (seed 0)", ""]
+    lines += [f"{f}\n" for f in figs] or ["(none yet)"]
+    return lines
+
+
+def predictions_section(res: Results) -> list[str]:
+    lines = ["## Example predictions (Test Split, seed 0)", ""]
+    seen = set()
+    for tid in res.plan["tables"]:
+        for entry in res.plan["rows"].get(tid, []):
+            for task in ("detect", "depth"):
+                node = entry["evaluate"].get(f"{task}/test/0")
+                if not node or node in seen:
+                    continue
+                seen.add(node)
+                f = res.figure(node, "predictions.png")
+                if f:
+                    what = f"{task}: {T.representation_label(entry['representation'])} on " \
+                           f"{T.METHODS[entry['data']].label} data"
+                    lines.append(f"![{what}]({f})\n")
+    return lines if len(lines) > 2 else lines + ["(none yet)"]
+
+
+def timing_section(res: Results) -> list[str]:
+    kinds: dict[str, list[float]] = {}
+    machines = {}
+    for r in res.nodes.values():
+        kinds.setdefault(r["kind"], []).append(r["seconds"])
+        mc = r.get("machine", {})
+        machines[(mc.get("host"), mc.get("cpu"), mc.get("cores"), mc.get("gpu"))] = True
+    lines = [TIMING_HEADING, "", "| part | nodes | total (s) | mean per node (s) |", "|---|---|---|---|"]
+    for k in ("eval", "pretrain", "policy", "finetune", "evaluate"):
+        if k in kinds:
+            v = kinds[k]
+            lines.append(f"| {k} | {len(v)} | {sum(v):.0f} | {sum(v) / len(v):.1f} |")
+    lines.append(f"| all | {sum(len(v) for v in kinds.values())} | {sum(sum(v) for v in kinds.values()):.0f} | |")
+    lines += ["", "Machines: " + "; ".join(f"{h} ({cpu}, {c} cores{', ' + g if g else ''})"
+                                            for h, cpu, c, g in machines) if machines else "Machines: —"]
+    if res.run:
+        lines += ["", f"Last run: {len(res.run.get('executed', []))} nodes run, {len(res.run.get('cached', []))} "
+                      f"from the cache, {len(res.run.get('failed', {}))} failed, {len(res.run.get('skipped', []))} "
+                      f"skipped, {res.run.get('seconds', 0):.0f} s wall (jobs {res.run.get('jobs')}, "
+                      f"launcher {res.run.get('launcher')})."]
+        for n, msg in res.run.get("failed", {}).items():
+            lines.append(f"- failed: {n}: {msg}")
+    lines += ["", "<details><summary>Every node</summary>", "", "| node | seconds | finished | host |",
+              "|---|---|---|---|"]
+    for name in res.plan["nodes"]:
+        r = res.nodes.get(name)
+        lines.append(f"| {name} | {r['seconds']:.1f} | {r['finished']} | {r['machine'].get('host')} |" if r
+                     else f"| {name} | not finished | | |")
+    lines += ["", "</details>", ""]
+    return lines
+
+
+def build_report(results: Path) -> tuple[Path, Path]:
+    """Write ``report.md`` and ``report.html`` into ``results``; returns their paths."""
+    res = Results(results)
+    p = res.plan
+    done = len(res.nodes)
+    lines = [f"# alp reproduce: scale {p['scale']}, {p['seeds']} seed(s)", "",
+             f"Tables {', '.join(p['tables'])}; {done} of {len(p['nodes'])} nodes finished. Ours: mean ± std over "
+             "seeds (a count in brackets when fewer seeds finished); paper: the paper's number. AP50 in percent, "
+             "depth RMSE in metres (lower is better).", ""]
+    for tid in p["tables"]:
+        lines += table_section(res, T.TABLES[tid])
+    lines += methods_section(res) + [""] + predictions_section(res) + [""] + timing_section(res)
+    text = "\n".join(lines)
+    md = Path(results) / "report.md"
+    _write(md, text)
+    html = Path(results) / "report.html"
+    import markdown  # a dependency of TensorBoard, so always installed with alp
+
+    body = markdown.markdown(text, extensions=["tables", "md_in_html"])
+    _write(html, "<!doctype html><meta charset='utf-8'><title>alp reproduce</title>"
+                 "<style>body{font-family:sans-serif;max-width:1400px;margin:auto}table{border-collapse:collapse}"
+                 "td,th{border:1px solid #ccc;padding:2px 6px}img{max-width:100%}</style>\n" + body)
+    return md, html
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
