@@ -20,6 +20,8 @@ from alp.reproduce import tables as T
 
 TIMING_HEADING = "## Time and machine"
 APPENDIX_CSV = Path(__file__).parent / "paper_appendix.csv"
+# A copy of ../shared/paper/results.csv for installs without the project's shared/ folder.
+PACKAGED_CSV = Path(__file__).parent / "paper_results.csv"
 PAPER_CSV_NAME = "paper_results.csv"
 
 
@@ -58,14 +60,13 @@ def sync_results(plan_json: dict, cache: Path, results: Path, run: dict | None =
     if run is not None:
         write_json(run, results / "run.json")
     src = find_paper_csv()
-    if src is not None and src.is_file():
-        shutil.copyfile(src, results / PAPER_CSV_NAME)
+    shutil.copyfile(src if src is not None and src.is_file() else PACKAGED_CSV, results / PAPER_CSV_NAME)
 
 
 def load_paper(results: Path) -> dict:
     """(table, representation, data, split, csv task) -> value, from the paper's CSVs."""
     out = {}
-    for p in (results / PAPER_CSV_NAME, find_paper_csv(), APPENDIX_CSV):
+    for p in (results / PAPER_CSV_NAME, find_paper_csv(), PACKAGED_CSV, APPENDIX_CSV):
         if p is None or not Path(p).is_file():
             continue
         with open(p, newline="") as f:
@@ -121,10 +122,11 @@ def mean_std(v: list[float]) -> tuple[float | None, float | None]:
     return m, sd
 
 
-def _fmt(v: float | None, column: str) -> str:
+def _fmt(v: float | None, column: str, paper: bool = False) -> str:
+    """Ours to 0.1 AP50 / 1 mm; the paper's as printed there (0.01 AP50)."""
     if v is None:
         return "—"
-    return f"{v:.3f}" if column == "DepEst" else f"{v:.1f}"
+    return f"{v:.3f}" if column == "DepEst" else f"{v:.2f}" if paper else f"{v:.1f}"
 
 
 def _cell(v: list[float], column: str, seeds: int) -> str:
@@ -158,7 +160,7 @@ def table_section(res: Results, table: T.Table) -> list[str]:
         vals = {c: res.values(entry, c) for c in table.columns}
         for split in T.SPLITS:
             for c in table.columns:
-                cells += [_cell(vals[c][split], c, seeds), _fmt(_paper_value(res, table, row, split, c), c)]
+                cells += [_cell(vals[c][split], c, seeds), _fmt(_paper_value(res, table, row, split, c), c, paper=True)]
         note = "" if entry["status"] == "ok" else entry["status"]
         if entry["status"] == "ok" and not any(vals[c][s] for c in table.columns for s in T.SPLITS):
             note = "not run yet (or failed: see the time section)"

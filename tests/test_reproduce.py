@@ -1,0 +1,173 @@
+"""``alp reproduce``: the tables' declarations, the graph and its keys, and the smoke grid on the real
+simulator (runs, is served from the cache, survives a SIGKILL, redoes exactly what a change touches).
+
+The real-run tests use table T3 restricted to ``scratch`` and ``rnd_alp`` (16 nodes: 2 eval sets,
+1 pretraining, 1 policy map, 4 fine-tunes, 8 evaluations) with smaller eval sets and fine-tunes,
+so the four runs fit in a few minutes on 2 cores. ``alp reproduce --scale smoke`` runs every table.
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from alp.errors import UserError
+from alp.reproduce import tables as T
+from alp.reproduce.graph import Planner, parse_overrides
+from alp.reproduce.report import APPENDIX_CSV, PACKAGED_CSV, TIMING_HEADING
+
+ROOT = Path(__file__).resolve().parent.parent
+GRID = ["--scale", "smoke", "--only", "T3", "--methods", "scratch,rnd_alp", "--jobs", "2"]
+SMALL = ["collect_eval.images_per_scene.train=1", "collect_eval.images_per_scene.test=2",
+         "finetune.train.max_steps=12"]
+T3_NODES = {
+    "eval/train", "eval/test", "pretrain/rnd_alp/s0", "policy/rnd_alp/s0",
+    *(f"finetune/{t}/{r}@rnd_alp/s0" for t in ("detect", "depth") for r in ("scratch", "rnd_alp")),
+    *(f"evaluate/{t}/{r}@rnd_alp/s0/{s}" for t in ("detect", "depth") for r in ("scratch", "rnd_alp")
+      for s in ("train", "test")),
+}
+
+
+# ----------------------------------------------------------------------------- declarations and graph
+
+
+def test_tables_are_consistent_and_find_the_papers_numbers():
+    import csv
+
+    T.check()
+    paper = {}
+    for p in (PACKAGED_CSV, APPENDIX_CSV):
+        with open(p, newline="") as f:
+            for r in csv.DictReader(f):
+                paper[(r["table"], r["representation"], r["downstream_data"], r["split"], r["task"])] = \
+                    float(r["value"])
+    for t in T.TABLES.values():
+        for r in t.rows:
+            for split in T.SPLITS:
+                for c in t.columns:
+                    assert (*r.paper, split, T.COLUMNS[c][2]) in paper, (t.id, r.label, split, c)
+    # Known answers: the RND-ALP row the paper repeats, and an appendix number.
+    row = next(r for r in T.TABLES["T5"].rows if r.label == "PG + IDM")
+    assert paper[(*row.paper, "test", "objdet")] == 50.34
+    assert paper[("C1", "RND-ALP (CPC)", "RND-ALP (CPC)", "test", "depth")] == 0.308
+
+
+def test_plan_statuses_shared_nodes_and_keys(tmp_path):
+    p = Planner("smoke", 2, tmp_path).plan(["T1", "T2", "T3"])
+    status = {(tid, r["label"]): r["status"] for tid, rows in p.rows.items() for r in rows}
+    assert status[("T1", "RND-ALP")] == "ok"
+    assert status[("T3", "ImageNet Supervised")].startswith("needs a weights file")
+    if not (Path(T.__file__).parent.parent / "configs" / "simclr.yaml").exists():
+        assert status[("T2", "SimCLR (FrScr)")].startswith("not available")
+    # One node per (task, representation, data, seed, split), whichever tables ask for it.
+    t1 = next(r for r in p.rows["T1"] if r["label"] == "RND-ALP")["evaluate"]
+    t3 = next(r for r in p.rows["T3"] if r["label"] == "RND-ALP")["evaluate"]
+    assert t1 == t3 and len(t1) == 2 * 2 * 2  # tasks x splits x seeds
+    assert p.nodes["pretrain/rnd_alp/s0"].key != p.nodes["pretrain/rnd_alp/s1"].key
+    # An override changes the keys of exactly the nodes below it.
+    q = Planner("smoke", 2, tmp_path, parse_overrides(["rnd.ppo.lr=1e-3"])).plan(["T1", "T2", "T3"])
+    changed = {n for n in p.nodes if p.nodes[n].key != q.nodes[n].key}
+    assert changed == {n for n in p.nodes if "rnd@" in n or n.endswith("/rnd/s0") or n.endswith("/rnd/s1")}
+
+
+def test_bad_overrides_and_weights_are_one_line_errors(tmp_path):
+    with pytest.raises(UserError, match="unknown target 'detcet'"):
+        parse_overrides(["detcet.train.lr=1"])
+    with pytest.raises(UserError, match="TARGET.key=value"):
+        parse_overrides(["lr=1"])
+    with pytest.raises(UserError, match="unknown config key 'train.max_stepz'"):
+        Planner("smoke", 1, tmp_path, parse_overrides(["detect.train.max_stepz=3"]))
+    with pytest.raises(UserError, match="no such file"):
+        Planner("smoke", 1, tmp_path, weights={"imagenet": str(tmp_path / "none.pth")})
+
+
+# ----------------------------------------------------------------------------- the real grid
+
+
+def _alp(*argv, check=True, timeout=600):
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    r = subprocess.run([sys.executable, "-m", "alp.cli", "reproduce", *argv], capture_output=True, text=True,
+                       env=env, timeout=timeout)
+    if check:
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    return r
+
+
+def _numbers(report: Path) -> str:
+    """The report without its time section (which differs between runs)."""
+    return report.read_text().split(TIMING_HEADING)[0]
+
+
+def _last_run(cache: Path) -> dict:
+    return json.loads((cache / "last_run.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def grid(tmp_path_factory):
+    """The T3 grid run once, uninterrupted: (cache, results, seconds)."""
+    base = tmp_path_factory.mktemp("grid")
+    cache, results = base / "cache", base / "results"
+    t0 = time.time()
+    r = _alp(*GRID, "--cache", str(cache), "--results", str(results), *SMALL)
+    assert "Report: " in r.stdout
+    return cache, results, time.time() - t0
+
+
+def test_grid_runs_then_is_served_from_the_cache(grid):
+    cache, results, first = grid
+    run = _last_run(cache)
+    assert set(run["executed"]) == T3_NODES and not run["failed"] and not run["cached"]
+    report = (results / "report.md").read_text()
+    row = next(ln for ln in report.splitlines() if ln.startswith("| RND-ALP |"))
+    assert "—" not in row.split("|")[2:-2:2]  # every column of ours has a number
+    assert "Paper's ordering" in report and "| 87.95 |" in report  # the paper's train ObjDet of RND-ALP
+    assert (results / "figures" / "policy__rnd_alp__s0-policy.png").is_file()
+    assert (results / "report.html").read_text().count("<table>") >= 2
+
+    t0 = time.time()
+    _alp(*GRID, "--cache", str(cache), "--results", str(results), *SMALL)
+    again = time.time() - t0
+    run = _last_run(cache)
+    assert run["executed"] == [] and set(run["cached"]) == T3_NODES
+    assert again < 30 and again < first / 3, (again, first)
+    # --report-only rebuilds the same report from the results dir alone.
+    before = (results / "report.md").read_text()
+    (results / "report.md").unlink()
+    _alp("--scale", "smoke", "--results", str(results), "--report-only", "--cache", str(cache / "none"))
+    assert (results / "report.md").read_text() == before
+
+
+def test_changed_config_redoes_exactly_its_dependents(grid, tmp_path):
+    cache, _, _ = grid
+    _alp(*GRID, "--cache", str(cache), "--results", str(tmp_path / "results"), *SMALL, "detect.train.lr=0.005")
+    run = _last_run(cache)
+    assert set(run["executed"]) == {n for n in T3_NODES if n.startswith(("finetune/detect", "evaluate/detect"))}
+    assert set(run["cached"]) == T3_NODES - set(run["executed"])
+
+
+def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path):
+    _, results_ref, _ = grid
+    cache, results = tmp_path / "cache", tmp_path / "results"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen([sys.executable, "-m", "alp.cli", "reproduce", *GRID, "--cache", str(cache),
+                             "--results", str(results), *SMALL], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while not list(cache.glob("pretrain/*/run/checkpoint.pt")):  # pretraining is half way (update 4 of 8)
+        assert proc.poll() is None and time.time() < deadline, "the run ended before it could be killed"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    pre = next(cache.glob("pretrain/*"))
+    assert not (pre / "result.json").exists()  # killed midway: the pretraining node had not finished
+
+    _alp(*GRID, "--cache", str(cache), "--results", str(results), *SMALL)
+    assert "--resume" in (pre / "log.txt").read_text()  # it continued from its checkpoint
+    assert set(_last_run(cache)["executed"]) | set(_last_run(cache)["cached"]) == T3_NODES
+    assert _numbers(results / "report.md") == _numbers(results_ref / "report.md")
