@@ -3,7 +3,8 @@ simulator (runs, is served from the cache, survives a SIGKILL, redoes exactly wh
 
 The real-run tests use table T3 restricted to ``scratch`` and ``rnd_alp`` (16 nodes: 2 eval sets,
 1 pretraining, 1 policy map, 4 fine-tunes, 8 evaluations) with smaller eval sets and fine-tunes,
-so the four runs fit in a few minutes on 2 cores. ``alp reproduce --scale smoke`` runs every table.
+and the kill test a 7-node part of it, so the runs fit in a few minutes on 2 cores.
+``alp reproduce --scale smoke`` runs every table.
 """
 from __future__ import annotations
 
@@ -135,7 +136,7 @@ def test_grid_runs_then_is_served_from_the_cache(grid):
     again = time.time() - t0
     run = _last_run(cache)
     assert run["executed"] == [] and set(run["cached"]) == T3_NODES
-    assert again < 30 and again < first / 3, (again, first)
+    assert again < 60 and again < first / 3, (again, first)  # seconds (about 3 s on an idle machine)
     # --report-only rebuilds the same report from the results dir alone.
     before = (results / "report.md").read_text()
     (results / "report.md").unlink()
@@ -145,18 +146,26 @@ def test_grid_runs_then_is_served_from_the_cache(grid):
 
 def test_changed_config_redoes_exactly_its_dependents(grid, tmp_path):
     cache, _, _ = grid
-    _alp(*GRID, "--cache", str(cache), "--results", str(tmp_path / "results"), *SMALL, "detect.train.lr=0.005")
+    _alp(*GRID, "--cache", str(cache), "--results", str(tmp_path / "results"), *SMALL, "depth.train.lr=0.003")
     run = _last_run(cache)
-    assert set(run["executed"]) == {n for n in T3_NODES if n.startswith(("finetune/detect", "evaluate/detect"))}
+    assert set(run["executed"]) == {n for n in T3_NODES if n.startswith(("finetune/depth", "evaluate/depth"))}
     assert set(run["cached"]) == T3_NODES - set(run["executed"])
 
 
+# Table T4 cut to its RND-ALP row: 7 of the T3 grid's nodes, so the uninterrupted reference
+# comes from the module's cache and only the killed run is new.
+ONE_ROW = ["--scale", "smoke", "--only", "T4", "--methods", "rnd_alp", "--jobs", "2", *SMALL]
+
+
 def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path):
-    _, results_ref, _ = grid
+    cache_ref, _, _ = grid
+    _alp(*ONE_ROW, "--cache", str(cache_ref), "--results", str(tmp_path / "reference"))
+    assert _last_run(cache_ref)["executed"] == []  # all 7 nodes were in the T3 grid
+    results_ref = tmp_path / "reference"
     cache, results = tmp_path / "cache", tmp_path / "results"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "alp.cli", "reproduce", *GRID, "--cache", str(cache),
-                             "--results", str(results), *SMALL], env=env, stdout=subprocess.DEVNULL,
+    proc = subprocess.Popen([sys.executable, "-m", "alp.cli", "reproduce", *ONE_ROW, "--cache", str(cache),
+                             "--results", str(results)], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
     while not list(cache.glob("pretrain/*/run/checkpoint.pt")):  # pretraining is half way (update 4 of 8)
@@ -167,7 +176,22 @@ def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path):
     pre = next(cache.glob("pretrain/*"))
     assert not (pre / "result.json").exists()  # killed midway: the pretraining node had not finished
 
-    _alp(*GRID, "--cache", str(cache), "--results", str(results), *SMALL)
+    _alp(*ONE_ROW, "--cache", str(cache), "--results", str(results))
     assert "--resume" in (pre / "log.txt").read_text()  # it continued from its checkpoint
-    assert set(_last_run(cache)["executed"]) | set(_last_run(cache)["cached"]) == T3_NODES
+    run = _last_run(cache)
+    assert "pretrain/rnd_alp/s0" in run["executed"] and len(run["executed"]) + len(run["cached"]) == 7
+    assert "| RND-ALP |" in _numbers(results / "report.md")
     assert _numbers(results / "report.md") == _numbers(results_ref / "report.md")
+
+
+def test_ray_launcher_runs_the_changed_nodes_on_a_local_cluster(grid, tmp_path):
+    pytest.importorskip("ray", reason="optional: pip install -e '.[ray]'")
+    cache, _, _ = grid
+    r = _alp(*ONE_ROW, "--cache", str(cache), "--results", str(tmp_path / "results"), "--launcher", "ray",
+             "collect_eval.images_per_scene.test=3")
+    run = _last_run(cache)
+    assert run["launcher"] == "ray" and not run["failed"], r.stdout
+    # A bigger Test Split redoes its eval set and the evaluation on it, nothing else.
+    assert set(run["executed"]) == {"eval/test", "evaluate/detect/rnd_alp@rnd_alp/s0/test"}
+    res = json.loads(next((tmp_path / "results" / "nodes").glob("evaluate__detect*test.json")).read_text())
+    assert res["summary"]["n_images"] == 3 * 5  # 3 images on each of the 5 test scenes

@@ -136,10 +136,20 @@ def _run_ray(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary:
         import ray
     except ImportError:
         raise UserError("--launcher ray needs Ray: pip install 'alp[ray]'") from None
-    if not ray.is_initialized():
+    started_here = not ray.is_initialized()
+    if started_here:
         # RAY_ADDRESS (or `ray start`) selects a cluster; without one Ray starts a local one of `jobs` CPUs.
+        # The cache dir must be one path on every machine (a shared file system).
         ray.init(address=os.environ.get("RAY_ADDRESS"), num_cpus=None if os.environ.get("RAY_ADDRESS") else jobs,
                  include_dashboard=False, log_to_driver=False)
+    try:
+        _submit_and_wait(ray, plan, cache, done, summary, log)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _submit_and_wait(ray, plan: Plan, cache: Path, done: dict[str, bool], summary: RunSummary, log) -> None:
 
     @ray.remote(num_cpus=1, max_retries=0)
     def node_task(cache_s: str, node_dir: str, *inputs: tuple) -> tuple[bool, str, float]:
