@@ -206,6 +206,7 @@ class Planner:
     # ---- nodes ------------------------------------------------------------------------
     def eval_node(self, split: str) -> Node:
         cfg = load_config("collect_eval", self.scale, self.ov.get("collect_eval", []))
+        cfg["images_per_scene"] = cfg["images_per_scene"][split]  # the other split's count does not matter here
         key = make_key({"kind": "eval", "split": split, "config": cfg, "code": code_version("eval")})
         name = f"eval/{split}"
         return self._add(Node(name, "eval", key, (), self._dir("eval", name, key),
