@@ -199,7 +199,12 @@ class Planner:
         if rep in T.FIXED_REPRESENTATIONS:
             w = T.FIXED_REPRESENTATIONS[rep][1]
             if w and w not in self.weights:
-                return f"needs a weights file: --weights {w}=PATH ({T.WEIGHTS[w]})"
+                st = f"needs a weights file: --weights {w}=PATH ({T.WEIGHTS[w]})"
+                widths = {load_config(t, self.scale)["model"]["width"] for t in ("detect", "depth")}
+                if widths != {1.0}:  # what torchvision's ImageNet weights fit
+                    st += f"; this scale's backbones have width {', '.join(map(str, sorted(widths)))}, " \
+                          "ImageNet weights exist for width 1.0"
+                return st
             return "ok"
         return self.method_status(rep)
 

@@ -174,7 +174,7 @@ def ordering_lines(res: Results, table: T.Table, rows: list[dict]) -> list[str]:
     """Whether each of the paper's comparisons held here, per column, against the seed spread."""
     by_label = {r.label: r for r in table.rows}
     entries = {e["label"]: e for e in rows}
-    held = total = beyond = 0
+    held = total = beyond = ties = 0
     details = []
     for a, b in table.comparisons:
         if a not in entries or b not in entries:
@@ -191,21 +191,25 @@ def ordering_lines(res: Results, table: T.Table, rows: list[dict]) -> list[str]:
                     continue
                 d_ours, d_paper = sign * (ma - mb), sign * (pa - pb)
                 total += 1
-                ok = (d_ours > 0) == (d_paper > 0)
+                ok = (d_ours > 0) == (d_paper > 0) and d_ours != 0
                 held += ok
+                ties += d_ours == 0
                 spread = math.sqrt((sa ** 2 + sb ** 2) / 2) if sa is not None and sb is not None else None
                 if spread and abs(d_ours) > 2 * spread:
                     beyond += 1
                 sp = f", {abs(d_ours) / spread:.1f} seed std" if spread else ""
                 parts.append(f"{split} {c} {d_ours:+.{3 if c == 'DepEst' else 1}f}{sp} "
-                             f"(paper {d_paper:+.{3 if c == 'DepEst' else 1}f}){'' if ok else ' ✗'}")
+                             f"(paper {d_paper:+.{3 if c == 'DepEst' else 1}f})"
+                             f"{'' if ok else ' =' if d_ours == 0 else ' ✗'}")
         if parts:
             details.append(f"  - {a} vs {b} (+ = {a} better): " + "; ".join(parts))
     if not total:
         return ["**Paper's ordering:** nothing to compare yet (rows missing on this scale)."]
     spread_note = (f"{beyond} of {total} differences exceed 2 seed std" if res.plan["seeds"] > 1
                    else "one seed: no spread to judge the margins by")
-    return [f"**Paper's ordering:** held in {held} of {total} comparisons (column by column; {spread_note}).",
+    tie_note = f", {ties} tied (=)" if ties else ""
+    return [f"**Paper's ordering:** held in {held} of {total} comparisons (column by column{tie_note}, "
+            f"✗ reversed; {spread_note}).",
             "", *details]
 
 
