@@ -55,7 +55,7 @@ def _methods(arg: str | None) -> set[str] | None:
 def run_reproduce(args) -> int:
     from alp.reproduce.graph import Planner, parse_overrides, plan_to_json
     from alp.reproduce.launch import run_plan
-    from alp.reproduce.report import build_report, sync_results
+    from alp.reproduce.report import build_report, sync_node, sync_results
 
     # `--only T1 T3 detect.train.max_steps=20`: argparse gives the overrides to --only.
     args.overrides = [*[t for t in args.only or [] if "=" in t], *args.overrides]
@@ -83,12 +83,16 @@ def run_reproduce(args) -> int:
             print(f"  {'cached ' if done[name] else 'to run '} {name}  [{n.key}]")
         return 0
     t0 = time.time()
-    summary = run_plan(plan, cache.resolve(), jobs=args.jobs, launcher=args.launcher)
+    plan_json = plan_to_json(plan)
+    # The plan first, then each node's small result as it finishes: an interrupted run's results
+    # dir already holds what it finished (`--report-only` reports it).
+    sync_results(plan_json, cache.resolve(), results)
+    summary = run_plan(plan, cache.resolve(), jobs=args.jobs, launcher=args.launcher,
+                       on_done=lambda name: sync_node(name, plan_json["nodes"][name], cache.resolve(), results))
     run = {**summary.to_json(), "jobs": args.jobs, "launcher": args.launcher, "cache": str(cache.resolve())}
     from alp.reproduce.node import write_json
 
     write_json(run, cache / "last_run.json")
-    plan_json = plan_to_json(plan)
     sync_results(plan_json, cache.resolve(), results, run)
     md, html = build_report(results)
     print(f"alp reproduce ({args.scale}, {seeds} seed(s)): {len(summary.executed)} nodes run, "

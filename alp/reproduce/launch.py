@@ -38,6 +38,7 @@ class RunSummary:
     failed: dict[str, str] = field(default_factory=dict)
     skipped: list[str] = field(default_factory=list)
     seconds: float = 0.0
+    on_done: object = None  # called with a node's name as it finishes
 
     def to_json(self) -> dict:
         return {"executed": self.executed, "cached": self.cached, "failed": self.failed, "skipped": self.skipped,
@@ -73,7 +74,9 @@ def _prepare(plan: Plan, cache: Path) -> dict[str, bool]:
     return done
 
 
-def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", log=print) -> RunSummary:
+def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", log=print,
+             on_done=None) -> RunSummary:
+    """Run the plan's unfinished nodes; ``on_done(name)`` is called as each one finishes."""
     if launcher not in LAUNCHERS:
         raise UserError(f"--launcher {launcher!r}; valid: {', '.join(LAUNCHERS)}")
     if jobs < 1:
@@ -86,6 +89,7 @@ def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", lo
     log(f"alp reproduce: {len(plan.nodes)} nodes, {len(summary.cached)} from the cache, {len(todo)} to run "
         f"({launcher}, jobs {jobs})")
     if todo:
+        summary.on_done = on_done
         (_run_ray if launcher == "ray" else _run_local)(plan, cache, jobs, done, summary, log)
     summary.seconds = time.time() - t0
     return summary
@@ -95,6 +99,8 @@ def _report(name: str, ok: bool, msg: str, summary: RunSummary, log, seconds: fl
     if ok:
         summary.executed.append(name)
         log(f"  [{count}] done {name} ({seconds:.0f} s)")
+        if summary.on_done is not None:
+            summary.on_done(name)
     else:
         summary.failed[name] = msg
         log(f"  [{count}] FAILED {name}: {msg}")

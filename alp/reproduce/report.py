@@ -41,21 +41,30 @@ def find_paper_csv() -> Path | None:
     return p if p.is_file() else None
 
 
-def sync_results(plan_json: dict, cache: Path, results: Path, run: dict | None = None) -> None:
-    """Copy each finished node's result and files from the cache into ``results``, with the plan."""
+def sync_node(name: str, node: dict, cache: Path, results: Path) -> bool:
+    """Copy one finished node's result and files from the cache into ``results``; False if unfinished."""
     from alp.reproduce.node import read_result, write_json
 
+    res = read_result(cache / node["dir"], node["key"])
+    if res is None:
+        return False
     (results / "nodes").mkdir(parents=True, exist_ok=True)
     (results / "figures").mkdir(parents=True, exist_ok=True)
+    for f in res.get("files", []):
+        src = cache / node["dir"] / f
+        if src.is_file():
+            shutil.copyfile(src, results / "figures" / f"{flat(name)}-{f}")
+    write_json(res, results / "nodes" / f"{flat(name)}.json")
+    return True
+
+
+def sync_results(plan_json: dict, cache: Path, results: Path, run: dict | None = None) -> None:
+    """Copy each finished node's result into ``results``, with the plan (and the last run's summary)."""
+    from alp.reproduce.node import write_json
+
+    results.mkdir(parents=True, exist_ok=True)
     for name, n in plan_json["nodes"].items():
-        res = read_result(cache / n["dir"], n["key"])
-        if res is None:
-            continue
-        for f in res.get("files", []):
-            src = cache / n["dir"] / f
-            if src.is_file():
-                shutil.copyfile(src, results / "figures" / f"{flat(name)}-{f}")
-        write_json(res, results / "nodes" / f"{flat(name)}.json")
+        sync_node(name, n, cache, results)
     write_json(plan_json, results / "plan.json")
     if run is not None:
         write_json(run, results / "run.json")
