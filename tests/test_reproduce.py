@@ -71,6 +71,9 @@ def test_plan_statuses_shared_nodes_and_keys(tmp_path):
     t3 = next(r for r in p.rows["T3"] if r["label"] == "RND-ALP")["evaluate"]
     assert t1 == t3 and len(t1) == 2 * 2 * 2  # tasks x splits x seeds
     assert p.nodes["pretrain/rnd_alp/s0"].key != p.nodes["pretrain/rnd_alp/s1"].key
+    # Example predictions are drawn for seed 0's Test Split only.
+    assert [n for n, v in p.nodes.items() if v.spec.get("predictions")] == \
+        [n for n in p.nodes if n.startswith("evaluate/") and n.endswith("/s0/test")]
     # An override changes the keys of exactly the nodes below it.
     q = Planner("smoke", 2, tmp_path, parse_overrides(["rnd.ppo.lr=1e-3"])).plan(["T1", "T2", "T3"])
     changed = {n for n in p.nodes if p.nodes[n].key != q.nodes[n].key}

@@ -250,7 +250,7 @@ class Planner:
         key = make_key({"kind": "pretrain", "config": cfg, "inputs": inputs, "code": code_version("pretrain")})
         return self._add(Node(name, "pretrain", key, tuple(deps), self._dir("pretrain", name, key),
                               {"method": method, "config": m.config, "scale": self.scale, "overrides": overrides,
-                               "representation": m.representation}))
+                               "representation": m.representation, "keep_files": seed == 0}))
 
     def policy_node(self, method: str, seed: int) -> Node:
         pre = self.pretrain_node(method, seed)
@@ -260,7 +260,7 @@ class Planner:
                         "code": code_version("policy")})
         return self._add(Node(name, "policy", key, (pre.name,), self._dir("policy", name, key),
                               {"method": method, "run": str(self.cache / pre.dir / "run"), "split": "test",
-                               "episodes_per_scene": episodes, "max_steps": steps}))
+                               "episodes_per_scene": episodes, "max_steps": steps, "keep_files": seed == 0}))
 
     def finetune_node(self, task: str, rep: str, data: str, seed: int) -> Node:
         name = f"finetune/{task}/{rep}@{data}/s{seed}"
@@ -291,11 +291,12 @@ class Planner:
         ft = self.finetune_node(task, rep, data, seed)
         ev = self.eval_node(split)
         name = f"evaluate/{task}/{rep}@{data}/s{seed}/{split}"
-        key = make_key({"kind": "evaluate", "finetune": ft.key, "eval": ev.key, "predictions": split == "test",
+        pictures = split == "test" and seed == 0  # the report shows seed 0's predictions
+        key = make_key({"kind": "evaluate", "finetune": ft.key, "eval": ev.key, "predictions": pictures,
                         "code": code_version("evaluate")})
         return self._add(Node(name, "evaluate", key, (ft.name, ev.name), self._dir("evaluate", name, key),
                               {"task": task, "split": split, "model": str(self.cache / ft.dir / "run"),
-                               "data": str(self.cache / ev.dir / "data"), "predictions": split == "test"}))
+                               "data": str(self.cache / ev.dir / "data"), "predictions": pictures}))
 
     # ---- tables -----------------------------------------------------------------------
     def plan(self, table_ids: list[str], methods: set[str] | None = None) -> Plan:

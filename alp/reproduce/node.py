@@ -187,8 +187,10 @@ def run_node(cache: Path, node_dir: str) -> dict:
         started = _dt.datetime.now(_dt.timezone.utc)
         t0 = time.time()
         summary = RUNNERS[node["kind"]](d, node["spec"])
+        files = summary.pop("files", [])
+        # Pictures of seed 0 only go to the results dir (the report shows those); the rest stay in the cache.
         res = {"name": node["name"], "kind": node["kind"], "key": node["key"], "summary": summary,
-               "files": summary.pop("files", []), "seconds": round(time.time() - t0, 1),
+               "files": files if node["spec"].get("keep_files", True) else [], "seconds": round(time.time() - t0, 1),
                "started": started.isoformat(timespec="seconds"),
                "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "machine": machine()}
         write_json(res, d / RESULT)
