@@ -157,18 +157,18 @@ def test_changed_config_redoes_exactly_its_dependents(grid, tmp_path):
 
 # Table T4 cut to its RND-ALP row: 7 of the T3 grid's nodes, so the uninterrupted reference
 # comes from the module's cache and only the killed run is new.
-ONE_ROW = ["--scale", "smoke", "--only", "T4", "--methods", "rnd_alp", "--jobs", "2", *SMALL]
+ONE_ROW = ["--scale", "smoke", "--only", "T4", "--methods", "rnd_alp", "--jobs", "2"]
 
 
 def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path):
     cache_ref, _, _ = grid
-    _alp(*ONE_ROW, "--cache", str(cache_ref), "--results", str(tmp_path / "reference"))
+    _alp(*ONE_ROW, "--cache", str(cache_ref), "--results", str(tmp_path / "reference"), *SMALL)
     assert _last_run(cache_ref)["executed"] == []  # all 7 nodes were in the T3 grid
     results_ref = tmp_path / "reference"
     cache, results = tmp_path / "cache", tmp_path / "results"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "alp.cli", "reproduce", *ONE_ROW, "--cache", str(cache),
-                             "--results", str(results)], env=env, stdout=subprocess.DEVNULL,
+                             "--results", str(results), *SMALL], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
     while not list(cache.glob("pretrain/*/run/checkpoint.pt")):  # pretraining is half way (update 4 of 8)
@@ -179,7 +179,7 @@ def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path):
     pre = next(cache.glob("pretrain/*"))
     assert not (pre / "result.json").exists()  # killed midway: the pretraining node had not finished
 
-    _alp(*ONE_ROW, "--cache", str(cache), "--results", str(results))
+    _alp(*ONE_ROW, "--cache", str(cache), "--results", str(results), *SMALL)
     assert "--resume" in (pre / "log.txt").read_text()  # it continued from its checkpoint
     run = _last_run(cache)
     assert "pretrain/rnd_alp/s0" in run["executed"] and len(run["executed"]) + len(run["cached"]) == 7
@@ -191,7 +191,7 @@ def test_ray_launcher_runs_the_changed_nodes_on_a_local_cluster(grid, tmp_path):
     pytest.importorskip("ray", reason="optional: pip install -e '.[ray]'")
     cache, _, _ = grid
     r = _alp(*ONE_ROW, "--cache", str(cache), "--results", str(tmp_path / "results"), "--launcher", "ray",
-             "collect_eval.images_per_scene.test=3")
+             *SMALL[:1], "collect_eval.images_per_scene.test=3", *SMALL[2:])  # argparse takes overrides as one group
     run = _last_run(cache)
     assert run["launcher"] == "ray" and not run["failed"], r.stdout
     # A bigger Test Split redoes its eval set and the evaluation on it, nothing else.
