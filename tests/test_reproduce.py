@@ -94,7 +94,7 @@ def test_bad_overrides_and_weights_are_one_line_errors(tmp_path):
 # ----------------------------------------------------------------------------- the real grid
 
 
-def _alp(*argv, check=True, timeout=600):
+def _alp(*argv, check=True, timeout=1800):  # ~2 min each on 2 idle cores; a shared machine can be 5x slower
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     r = subprocess.run([sys.executable, "-m", "alp.cli", "reproduce", *argv], capture_output=True, text=True,
                        env=env, timeout=timeout)
@@ -170,7 +170,7 @@ def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "alp.cli", "reproduce", *ONE_ROW, "--cache", str(cache),
                              "--results", str(results), *SMALL], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
+    deadline = time.time() + 1200
     while not list(cache.glob("pretrain/*/run/checkpoint.pt")):  # pretraining is half way (update 4 of 8)
         assert proc.poll() is None and time.time() < deadline, "the run ended before it could be killed"
         time.sleep(0.2)
