@@ -10,8 +10,11 @@ def add_commands(sub) -> None:
     from alp.cli import add_scale_args
 
     p = sub.add_parser("pretrain", help="Stage 1: explore, learn the representation, collect labelled frames",
-                       description="Pretrain a representation (rnd_alp, crl_alp, rnd, crl, random, rnd_alp_pg, "
-                                   "rnd_alp_idm, ppo_sf). Multi-process DD-PPO: "
+                       description="Pretrain a representation. Exploration methods: rnd_alp, crl_alp, rnd, crl, "
+                                   "random, rnd_alp_pg, rnd_alp_idm, ppo_sf. Contrastive baselines on the frames "
+                                   "an exploration run recorded (record_frames.enabled=true): simclr, cpc, e.g. "
+                                   "`alp pretrain --config simclr data.frames=RUN_DIR` (--max-updates counts "
+                                   "their optimiser steps). Multi-process DD-PPO: "
                                    "torchrun --nproc_per_node N -m alp.cli pretrain ...",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--config", required=True, help="method config name (alp/configs/NAME.yaml) or a path")
@@ -30,11 +33,27 @@ def run_pretrain(args) -> int:
 
     cfg = load_config(args.config, args.scale, args.overrides)
     out = Path(args.out) if args.out else Path("runs") / "pretrain" / f"{cfg['name']}-{args.scale}"
+    from alp.ssl.trainer import is_contrastive_config
+    if is_contrastive_config(cfg):
+        return run_contrastive(cfg, out, args)
     code, trainer = pretrain(cfg, out, resume=args.resume, max_updates=args.max_updates)
     if code == 0 and trainer.is_main:
         what = "repr.pt" if (out / "repr.pt").exists() else "checkpoint.pt"
         print(f"alp pretrain: {cfg['name']} ({args.scale}) update {trainer.update}/{trainer.num_updates}, "
               f"{trainer.frames} frames -> {out / what}")
+    return code
+
+
+def run_contrastive(cfg: dict, out: Path, args) -> int:
+    from alp.ssl.trainer import train_contrastive
+
+    code, tr = train_contrastive(cfg, out, resume=args.resume, max_steps=args.max_updates)
+    if code == 0:
+        last = tr.evals[-1]
+        what = "repr.pt" if (out / "repr.pt").exists() else "checkpoint.pt"
+        print(f"alp pretrain: {cfg['name']} ({args.scale}) step {tr.step}/{tr.num_steps}: held-out loss "
+              f"{last['heldout/loss']:.3f}, contrastive accuracy {last['heldout/accuracy']:.3f} "
+              f"(chance {last['heldout/chance']:.3f}) -> {out / what}")
     return code
 
 
