@@ -11,7 +11,8 @@ def add_commands(sub) -> None:
 
     p = sub.add_parser("pretrain", help="Stage 1: explore, learn the representation, collect labelled frames",
                        description="Pretrain a representation. Exploration methods: rnd_alp, crl_alp, rnd, crl, "
-                                   "random, rnd_alp_pg, rnd_alp_idm, ppo_sf. Contrastive baselines on the frames "
+                                   "random, rnd_alp_pg, rnd_alp_idm, ppo_sf, map_explorer (an occupancy-map frontier explorer "
+                                   "like ANS; a labelled dataset, no repr.pt). Contrastive baselines on the frames "
                                    "an exploration run recorded (record_frames.enabled=true): simclr, cpc, e.g. "
                                    "`alp pretrain --config simclr data.frames=RUN_DIR` (--max-updates counts "
                                    "their optimiser steps). Multi-process DD-PPO: "
@@ -89,6 +90,7 @@ def run_eval_policy(args) -> int:
     run = Path(args.run)
     stem = f"eval_policy_{args.split if args.split in ('train', 'test') else 'scenes'}_{args.checkpoint}"
     trajectories = res.pop("trajectories")
+    occupancy = res.pop("occupancy", {})
     out = run / f"{stem}.json"
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(json.dumps(res, indent=1))
@@ -96,6 +98,11 @@ def run_eval_policy(args) -> int:
     first = dict(sorted(trajectories.items())[:6])  # a picture of the first six scenes
     png = render_scene_maps(first, run / f"{stem}.png", trajectories=True,
                             title=f"{res['method']} ({args.checkpoint}) on fixed {args.split} episodes")
+    if occupancy:  # map explorer: its occupancy map beside the true map, first episode of each scene
+        from alp.explore.map_explorer import render_occupancy
+        for k, (scene, (omap, xy)) in enumerate(sorted(occupancy.items())[:6]):
+            render_occupancy(omap, scene, xy, run / f"{stem}_occupancy_{scene.replace(':', '_')}.png",
+                             title=f"{res['method']} on {scene}, episode 0")
     print(f"alp eval-policy: {res['method']} {args.checkpoint} on {len(res['episodes'])} {args.split} episodes: "
           f"mean coverage {res['mean']:.3f} ± {res['sem']:.3f} -> {out}, {png}")
     if args.against:

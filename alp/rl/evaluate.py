@@ -43,7 +43,7 @@ def policy_from_run(run_dir: Path, cfg: dict, checkpoint: str):
     (``start``: the trainer's seeding reproduces its initial weights). None for ``random``."""
     from alp.rl.trainer import CHECKPOINT, build_networks
 
-    if cfg["method"]["policy"] == "random":
+    if cfg["method"]["policy"] in ("random", "map"):  # no network acts (map: see evaluate_policy)
         return None
     torch.manual_seed(int(cfg["seed"]))  # as Pretrainer, right before build_networks
     nets = build_networks(cfg)
@@ -78,9 +78,14 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     cfg = run_config(cfg_path)
     torch.set_num_threads(int(cfg.get("torch_threads") or 1))  # batch-1 steps: more threads only contend
     ac = policy_from_run(run_dir, cfg, checkpoint)
+    explorer = None
+    if cfg["method"]["policy"] == "map":  # the occupancy-map explorer has no checkpointed weights
+        from alp.explore.map_explorer import FrontierExplorer
+        explorer = FrontierExplorer(cfg.get("explorer"))
     specs = resolve_scenes(split)
     steps = int(max_steps or cfg["env"]["max_steps"])
-    env = make_env({**cfg["env"], "scenes": split, "labels": False, "max_steps": steps})
+    env = make_env({**cfg["env"], "scenes": split, "labels": explorer is not None, "max_steps": steps})
+    occupancy = {}  # map explorer: its map of each scene's first episode, for a picture
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)  # the random policy's actions
     episodes, trajectories = [], {}
@@ -94,11 +99,16 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
                     tracker = CoverageTracker(spec.name)
                     tracker.update(info["pose"])
                     path = [info["pose"]]
+                    if explorer is not None:
+                        explorer.reset()
+                        explorer.observe(info["depth"], info["pose"])
                     if ac is not None:
                         state = ac.initial_state(1)
                         prev, mask = torch.zeros(1, dtype=torch.long), torch.zeros(1)
                     for _ in range(steps):
-                        if ac is None:
+                        if explorer is not None:
+                            a = explorer.act()
+                        elif ac is None:
                             a = int(rng.integers(3))
                         else:
                             feats = ac.encode(torch.from_numpy(np.ascontiguousarray(obs["rgb"]))[None])
@@ -108,8 +118,12 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
                         obs, _, term, trunc, info = env.step(a)
                         tracker.update(info["pose"])
                         path.append(info["pose"])
+                        if explorer is not None:
+                            explorer.observe(info["depth"], info["pose"], info["blocked"])
                         if term or trunc:
                             break
+                    if explorer is not None and i == 0:
+                        occupancy[spec.name] = (explorer.map, np.stack(path)[:, :2])
                     episodes.append({"scene": spec.name, "index": i, "start": [float(v) for v in path[0]],
                                      "coverage": tracker.coverage, "steps": len(path) - 1})
                     trajectories.setdefault(spec.name, []).append(np.stack(path))
@@ -120,7 +134,7 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     return {"run": str(run_dir), "method": cfg.get("name"), "checkpoint": checkpoint, "split": split,
             "seed": seed, "episodes_per_scene": episodes_per_scene, "max_steps": steps,
             "mean": float(cov.mean()), "sem": float(cov.std(ddof=1) / np.sqrt(len(cov))) if len(cov) > 1 else 0.0,
-            "episodes": episodes, "trajectories": trajectories}
+            "episodes": episodes, "trajectories": trajectories, "occupancy": occupancy}
 
 
 def paired(a: dict, b: dict) -> dict:

@@ -43,7 +43,7 @@ class Networks:
     actor_critic: ActorCritic
     aux_losses: dict[str, nn.Module]
     reward_model: nn.Module | None
-    representation: nn.Module  # the backbone exported as repr.pt
+    representation: nn.Module | None  # the backbone exported as repr.pt (None: no repr.pt)
 
     def modules(self) -> dict[str, nn.Module]:
         out = {"actor_critic": self.actor_critic}
@@ -58,8 +58,8 @@ def build_networks(cfg: dict) -> Networks:
     bcfg = cfg["model"]["backbone"]
     make_backbone = lambda: build_backbone(bcfg["arch"], bcfg["width"], bcfg["norm"], bcfg["input_pool"])  # noqa
     method = cfg["method"]
-    if method["policy"] not in ("learned", "random"):
-        raise UserError(f"method.policy {method['policy']!r}; valid: learned, random")
+    if method["policy"] not in ("learned", "random", "map"):
+        raise UserError(f"method.policy {method['policy']!r}; valid: learned, random, map")
     if cfg["model"]["core"] not in ActorCritic.CORES:
         raise UserError(f"model.core {cfg['model']['core']!r}; valid: {', '.join(ActorCritic.CORES)}")
     policy_backbone = make_backbone()
@@ -75,7 +75,9 @@ def build_networks(cfg: dict) -> Networks:
                              icfg["proj_dim"], icfg["pred_hidden"], icfg["max_windows"])
     reward_model = build_reward_model(cfg["reward"], policy_backbone.features_dim, make_backbone, policy_backbone)
     rep = method["representation"]
-    if rep == "policy":
+    if rep == "none":  # map_explorer: no representation is learned, downstream starts from scratch/ImageNet
+        representation = None
+    elif rep == "policy":
         representation = policy_backbone
     elif rep == "reward":
         if reward_model is None or getattr(reward_model, "encoder", None) is None:
@@ -86,7 +88,7 @@ def build_networks(cfg: dict) -> Networks:
             raise UserError("method.representation=idm needs idm.enabled=true and idm.encoder=own")
         representation = aux["idm"].encoder
     else:
-        raise UserError(f"method.representation {rep!r}; valid: policy, reward, idm")
+        raise UserError(f"method.representation {rep!r}; valid: policy, reward, idm, none")
     return Networks(ac, aux, reward_model, representation)
 
 
@@ -216,7 +218,11 @@ class Pretrainer:
         per_update = self.T * self.num_envs * self.dist.world_size
         self.num_updates = max(1, int(cfg["total_frames"]) // per_update)
         self.max_updates = max_updates  # stop early (tests, benchmarks) without changing the schedule
-        self.random_policy = cfg["method"]["policy"] == "random"
+        self.random_policy = cfg["method"]["policy"] in ("random", "map")  # no learned policy
+        self.explorers = None  # map_explorer (issue 11): one occupancy-map explorer per env
+        if cfg["method"]["policy"] == "map":
+            from alp.explore.map_explorer import ExplorerPool
+            self.explorers = ExplorerPool(int(cfg["num_envs"]), cfg.get("explorer"))
         ckpt_path = self._ckpt_path()
         if resume and not ckpt_path.exists():
             raise UserError(f"--resume: no checkpoint at {ckpt_path}")
@@ -326,6 +332,8 @@ class Pretrainer:
             self.trackers[i] = _coverage_tracker(scene) if scene is not None else None
             self.ep_poses[i] = [] if pose is None else [np.asarray(pose, dtype=np.float64)]
             self.ep_coverage[i] = self.trackers[i].update(pose) if self.trackers[i] is not None else 0.0
+            if self.explorers is not None:
+                self.explorers.start(i, _info_at(infos, "depth", j), pose)
 
     def _observe_step(self, infos: dict, dones: np.ndarray, offset: int = 0, step_index: int = -1) -> None:
         """Episode bookkeeping after vector step ``step_index`` for the envs ``offset ..
@@ -363,6 +371,8 @@ class Pretrainer:
                     self.ep_poses[i].append(np.asarray(pose, dtype=np.float64))
                     if self.trackers[i] is not None:
                         self.ep_coverage[i] = self.trackers[i].update(pose)
+                if self.explorers is not None:
+                    self.explorers.observe(i, _info_at(infos, "depth", j), pose, _info_at(infos, "blocked", j))
         if dones.any():
             self._start_episodes(infos, dones, offset)
 
@@ -420,7 +430,11 @@ class Pretrainer:
         """Act for envs ``sl`` at step t and send the actions to their workers (the state is updated in place)."""
         t0 = time.perf_counter()
         s, n = self.storage, sl.stop - sl.start
-        if self.random_policy:
+        if self.explorers is not None:
+            actions = torch.from_numpy(self.explorers.act(sl))
+            log_probs = torch.zeros(n)
+            values = torch.zeros(n)
+        elif self.random_policy:
             actions = torch.from_numpy(self.np_rng.integers(NUM_ACTIONS, size=n)).long()
             log_probs = torch.full((n,), -math.log(NUM_ACTIONS))
             values = torch.zeros(n)
@@ -621,8 +635,9 @@ class Pretrainer:
         if self.is_main:
             from alp.provenance import code_version
 
-            export_representation(self.nets.representation, self.cfg, self.run_dir / "repr.pt",
-                                  {"update": self.update, "frames": self.frames, "code_version": code_version()})
+            if self.nets.representation is not None:
+                export_representation(self.nets.representation, self.cfg, self.run_dir / "repr.pt",
+                                      {"update": self.update, "frames": self.frames, "code_version": code_version()})
             if self.collector is not None:
                 self.collector.writer.close()
             if self.frame_store is not None:
@@ -683,6 +698,7 @@ class Pretrainer:
             np.zeros((0, self.num_envs), np.int8),
             "last_trajectories": self.last_trajectories,
             "code_version": self._code_version,
+            "explorers": self.explorers.state_dict() if self.explorers is not None else None,
             "restarts": {"count": self.worker_restarts, "envs": sorted(self.restarted_envs),
                          "log": list(self.restart_log)},
         }
@@ -727,6 +743,8 @@ class Pretrainer:
         if self.collector is not None and ckpt["collector"]:
             self.collector.load_state_dict(ckpt["collector"])
         self._frame_chunks = ckpt.get("frame_chunks") or 0
+        if self.explorers is not None and ckpt.get("explorers"):  # after the replay, which rebuilt them
+            self.explorers.load_state_dict(ckpt["explorers"])
 
     def _replay(self, actions: np.ndarray, restarts: list[tuple[int, int]] = ()):
         """Step the freshly reset envs through the recorded actions (episode bookkeeping

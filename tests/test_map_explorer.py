@@ -1,0 +1,70 @@
+"""The occupancy-map frontier explorer (map_explorer) on the real simulator."""
+import numpy as np
+import pytest
+
+from alp.config import load_config, save_config
+from alp.explore.map_explorer import OCCUPIED, FrontierExplorer
+from alp.rl.evaluate import evaluate_policy, paired
+from alp.rl.trainer import pretrain
+
+SCENES = "freedoom2:MAP01,freedoom2:MAP03,freedoom2:MAP04"
+
+
+def _segment_distance(pts: np.ndarray, seg: np.ndarray) -> np.ndarray:
+    """Distance of points [N, 2] to the nearest of segments [S, 4] (x0, y0, x1, y1)."""
+    a, b = seg[None, :, :2], seg[None, :, 2:]
+    d = b - a
+    t = np.clip(((pts[:, None] - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-9), 0, 1)
+    return np.linalg.norm(pts[:, None] - (a + t[..., None] * d), axis=-1).min(1)
+
+
+def test_occupied_cells_lie_on_the_true_walls(env_factory):
+    """The depth projection (pinhole, 90 degree field of view, eye height) puts obstacles
+    where the map's lines are: most occupied cells are within a cell diagonal of a line."""
+    from alp.envs.geometry import load_geometry
+
+    geo = load_geometry("freedoom2:MAP01")
+    env = env_factory(scenes="freedoom2:MAP01")
+    rng = np.random.default_rng(3)
+    near = []
+    for _ in range(5):
+        obs, info = env.reset(options={"pose": geo.sample_pose(rng)})
+        ex = FrontierExplorer()
+        for _ in range(12):  # look all around
+            ex.observe(info["depth"], info["pose"])
+            obs, _, _, _, info = env.step(1)
+        occ = np.argwhere(ex.map.grid == OCCUPIED)
+        d = _segment_distance(ex.map.cell_centre(occ), geo.seg)
+        near.append(float(np.mean(d < 24.0)))
+    assert np.mean(near) > 0.8, near
+
+
+def _run_dir(tmp_path, name):
+    cfg = load_config(name, "smoke")
+    save_config(cfg, tmp_path / name / "config.yaml")
+    return tmp_path / name
+
+
+def test_coverage_beats_random_on_fixed_episodes(tmp_path):
+    kw = dict(split=SCENES, episodes_per_scene=1, max_steps=160, progress=False)
+    ex = evaluate_policy(_run_dir(tmp_path, "map_explorer"), **kw)
+    rnd = evaluate_policy(_run_dir(tmp_path, "random"), **kw)
+    p = paired(ex, rnd)
+    assert p["pairs"] == 3 and p["a_better"] >= 2, (ex["episodes"], rnd["episodes"])
+    assert ex["mean"] > rnd["mean"] + 0.1, (ex["mean"], rnd["mean"])
+    assert set(ex["occupancy"]) == set(SCENES.split(","))
+
+
+def test_pretrain_collects_a_dataset_and_resumes_exactly(tmp_path):
+    over = ["log.progress=false", "total_frames=256", "log.checkpoint_every=100", "collect.images_per_scene=2",
+            "collect.events=2", "env.scenes=[freedoom2:MAP01,freedoom2:MAP03]"]
+    _, full = pretrain(load_config("map_explorer", "smoke", over), tmp_path / "full", log=False)
+    assert (tmp_path / "full" / "dataset" / "annotations.json").exists()
+    assert not (tmp_path / "full" / "repr.pt").exists()  # no representation is learned
+    assert full.collector.writer.num_written == 4
+    _, first = pretrain(load_config("map_explorer", "smoke", over), tmp_path / "split", max_updates=2, log=False)
+    _, second = pretrain(load_config("map_explorer", "smoke", over), tmp_path / "split", resume=True, log=False)
+    assert second.update == full.update == 4
+    np.testing.assert_array_equal(np.concatenate(full.action_log), np.concatenate(second.action_log))
+    moves = np.concatenate(full.action_log)
+    assert 0.2 < np.mean(moves == 0) < 0.95  # it walks and turns, not one action only
