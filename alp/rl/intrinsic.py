@@ -167,6 +167,46 @@ class CRLReward(nn.Module):
         return self.head.loss(f1, f2)
 
 
+class MomentumRNDReward(RNDReward):
+    """RND on a momentum copy of the policy backbone (``rnd_alp_cpc``, appendix C): the
+    novelty ||g(f_m(o)) - g_bar(f_m(o))||^2 with f_m the slow average of ``M_repr``; the
+    reward loss trains the predictor g only."""
+
+    def __init__(self, features_dim: int, hidden: int, out_dim: int, policy_backbone: nn.Module, momentum: float):
+        super().__init__(features_dim, hidden, out_dim)
+        from alp.rl.contrastive import MomentumEncoder
+        self.momentum = MomentumEncoder(policy_backbone, momentum)
+
+    def error(self, rgb, shared_feats) -> torch.Tensor:
+        return self.head.error(self.momentum(rgb))
+
+    def after_update(self) -> None:
+        self.momentum.update()
+
+
+class MomentumCRLReward(CRLReward):
+    """CRL-ALP with SimCLR (``crl_alp_simclr``, appendix C): SimCLR's InfoNCE trains the
+    policy backbone (as ``reward.encoder=shared``); the reward 1 - sim(view1, view2) is
+    computed on a momentum copy of that backbone."""
+
+    def __init__(self, features_dim: int, hidden: int, out_dim: int, temperature: float,
+                 policy_backbone: nn.Module, momentum: float, generator: torch.Generator | None = None):
+        super().__init__(features_dim, hidden, out_dim, temperature, None, policy_backbone, generator,
+                         train_shared=True)
+        from alp.rl.contrastive import MomentumEncoder
+        self.momentum = MomentumEncoder(policy_backbone, momentum)
+
+    @torch.no_grad()
+    def rewards(self, rgb, shared_feats) -> tuple[torch.Tensor, dict]:
+        v1, v2 = self.views(rgb)
+        self.momentum.encoder.eval()
+        f1, f2 = self.momentum.encoder(v1), self.momentum.encoder(v2)
+        return 1.0 - self.head.similarity(f1, f2), {}
+
+    def after_update(self) -> None:
+        self.momentum.update()
+
+
 class RewardTrainer:
     """Computes a rollout's intrinsic rewards and trains the reward model with its own Adam."""
 
@@ -261,8 +301,15 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
     from alp.errors import UserError
 
     own = cfg["encoder"] == "own"
-    if cfg["encoder"] not in ("own", "policy", "shared"):
-        raise UserError(f"reward.encoder {cfg['encoder']!r}; valid: own, policy, shared")
+    if cfg["encoder"] not in ("own", "policy", "shared", "momentum"):
+        raise UserError(f"reward.encoder {cfg['encoder']!r}; valid: own, policy, shared, momentum")
+    if cfg["encoder"] == "momentum":  # contrastive ALP (appendix C): the reward reads a momentum copy
+        m = cfg.get("momentum", 0.95)
+        if kind == "rnd":
+            return MomentumRNDReward(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], policy_backbone, m)
+        if kind == "crl":
+            return MomentumCRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"],
+                                     policy_backbone, m, generator)
     if kind == "rnd" and cfg["encoder"] == "shared":
         # the RND error on a trained backbone can be driven to 0 by making its features constant
         raise UserError("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "

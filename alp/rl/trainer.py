@@ -73,6 +73,13 @@ def build_networks(cfg: dict) -> Networks:
         enc = make_backbone() if icfg["encoder"] == "own" else None
         aux["idm"] = IDMLoss(policy_backbone.features_dim, icfg["k"], NUM_ACTIONS, enc, icfg["proj_hidden"],
                              icfg["proj_dim"], icfg["pred_hidden"], icfg["max_windows"])
+    ccfg = cfg.get("contrastive")  # contrastive ALP (issue 11): CPC on M_repr beside IDM
+    if ccfg and ccfg.get("type", "none") != "none":
+        if ccfg["type"] != "cpc":
+            raise UserError(f"contrastive.type {ccfg['type']!r}; valid: cpc, none")
+        from alp.rl.contrastive import CPCAuxLoss
+        aux["cpc"] = CPCAuxLoss(policy_backbone.features_dim, ccfg["proj_hidden"], ccfg["proj_dim"],
+                                ccfg["pred_hidden"], ccfg["max_offset"], ccfg["max_anchors"])
     reward_model = build_reward_model(cfg["reward"], policy_backbone.features_dim, make_backbone, policy_backbone)
     rep = method["representation"]
     if rep == "none":  # map_explorer: no representation is learned, downstream starts from scratch/ImageNet
@@ -248,7 +255,8 @@ class Pretrainer:
         if not self.random_policy:
             icfg = cfg["idm"]
             self.ppo = PPO.from_config(cfg["ppo"], self.nets.actor_critic, self.nets.aux_losses,
-                                       {"idm": icfg["coef"]}, grad_hook)
+                                       {"idm": icfg["coef"], "cpc": (cfg.get("contrastive") or {}).get("coef", 1.0)},
+                                       grad_hook)
             if self.nets.reward_model is not None:
                 r = cfg["reward"]
                 self.reward_trainer = RewardTrainer(self.nets.reward_model, r["lr"], r["epochs"],
@@ -536,6 +544,8 @@ class Pretrainer:
             if self.reward_trainer is not None:
                 rm = self.reward_trainer.update(frames, feats, cache)
                 metrics.update({f"reward/{k}": v for k, v in rm.items()})
+            if hasattr(self.nets.reward_model, "after_update"):  # a momentum encoder follows M_repr
+                self.nets.reward_model.after_update()
             if self.dist.enabled:
                 for m in self.nets.modules().values():
                     ddp.all_reduce_buffers(m)

@@ -23,6 +23,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from alp.models.heads import CRLHead, augment, mlp
+from alp.rl.contrastive import masked_info_nce
 from alp.rl.intrinsic import to_chw_float
 from alp.ssl.frames import RecordedFrames
 
@@ -82,15 +83,4 @@ class CPC(nn.Module):
         B = a.shape[0]
         z = self.proj(self.backbone(torch.cat([a, p])))         # [2B, P]
         q, zp = self.pred(z[:B]), z[B:]                          # prediction of the future frame's z
-        if self.normalize:
-            q, zp = F.normalize(q, dim=1), F.normalize(zp, dim=1)
-        logits = q @ zp.t() / self.temperature                   # [B anchors, B positives]
-        g = batch["group"].to(logits.device)
-        eye = torch.eye(B, dtype=torch.bool, device=logits.device)
-        masked = (g[:, None] == g[None, :]) & ~eye               # same env (or episode): not a negative
-        logits = logits.masked_fill(masked, float("-inf"))
-        target = torch.arange(B, device=logits.device)
-        loss = F.cross_entropy(logits, target)
-        acc = (logits.argmax(1) == target).float().mean()
-        chance = (1.0 / (~masked).sum(1).float()).mean()
-        return {"loss": loss, "accuracy": acc.detach(), "chance": chance}
+        return masked_info_nce(q, zp, batch["group"].to(z.device), self.temperature, self.normalize)
