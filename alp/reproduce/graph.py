@@ -326,7 +326,10 @@ class Planner:
         mstat = {}
         for name in sorted(used):
             pre = [self.pretrain_node(name, s).name for s in range(self.seeds)]
-            pol = [self.policy_node(name, s).name for s in range(self.seeds)]
+            # Only methods that explore have a policy to evaluate (SimCLR and CPC learn
+            # from another run's frames).
+            pol = [self.policy_node(name, s).name for s in range(self.seeds)] \
+                if not T.METHODS[name].frames_from else []
             mstat[name] = {"status": "ok", "label": T.METHODS[name].label, "pretrain": pre, "policy": pol}
         return Plan(self.scale, self.seeds, list(table_ids), self.nodes, rows, mstat)
 

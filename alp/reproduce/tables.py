@@ -48,8 +48,8 @@ class Method:
 
 # The override keys of the methods that other issues add. Their configs decide the names; if
 # one differs, change it here (a wrong key is reported as "config error", nothing crashes).
-FRAMES_KEY = "frames.source"
-WEIGHTS_KEY = "init_file"
+FRAMES_KEY = "data.frames"  # alp/configs/_ssl.yaml
+WEIGHTS_KEY = "ssl.init_file"
 
 METHODS = {m.name: m for m in (
     Method("rnd_alp", "rnd_alp", "RND-ALP"),
@@ -63,7 +63,7 @@ METHODS = {m.name: m for m in (
     Method("rnd_alp_k16", "rnd_alp", "RND-ALP k=16", overrides=("idm.k=16",)),
     Method("simclr", "simclr", "SimCLR (FrScr)", frames_from="rnd_alp", data=False),
     Method("simclr_imagenet", "simclr", "SimCLR (FrImgNet)", frames_from="rnd_alp", weights="imagenet",
-           data=False),
+           data=False, overrides=("ssl.init=imagenet",)),
     Method("cpc", "cpc", "CPC", frames_from="rnd_alp", data=False),
     Method("map_explorer", "map_explorer", "ANS-like map explorer", representation=False),
     Method("rnd_alp_cpc", "rnd_alp_cpc", "RND-ALP (with CPC)"),

@@ -10,8 +10,12 @@ def add_commands(sub) -> None:
     from alp.cli import add_scale_args
 
     p = sub.add_parser("pretrain", help="Stage 1: explore, learn the representation, collect labelled frames",
-                       description="Pretrain a representation (rnd_alp, crl_alp, rnd, crl, random, rnd_alp_pg, "
-                                   "rnd_alp_idm, ppo_sf). Multi-process DD-PPO: "
+                       description="Pretrain a representation. Exploration methods: rnd_alp, crl_alp, rnd, crl, "
+                                   "random, rnd_alp_pg, rnd_alp_idm, ppo_sf, map_explorer (an occupancy-map frontier explorer "
+                                   "like ANS; a labelled dataset, no repr.pt). Contrastive baselines on the frames "
+                                   "an exploration run recorded (record_frames.enabled=true): simclr, cpc, e.g. "
+                                   "`alp pretrain --config simclr data.frames=RUN_DIR` (--max-updates counts "
+                                   "their optimiser steps). Multi-process DD-PPO: "
                                    "torchrun --nproc_per_node N -m alp.cli pretrain ...",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--config", required=True, help="method config name (alp/configs/NAME.yaml) or a path")
@@ -33,11 +37,27 @@ def run_pretrain(args) -> int:
     overrides = list(args.overrides) + ([f"env.scenes={args.scenes}"] if args.scenes is not None else [])
     cfg = load_config(args.config, args.scale, overrides)
     out = Path(args.out) if args.out else Path("runs") / "pretrain" / f"{cfg['name']}-{args.scale}"
+    from alp.ssl.trainer import is_contrastive_config
+    if is_contrastive_config(cfg):
+        return run_contrastive(cfg, out, args)
     code, trainer = pretrain(cfg, out, resume=args.resume, max_updates=args.max_updates)
     if code == 0 and trainer.is_main:
         what = "repr.pt" if (out / "repr.pt").exists() else "checkpoint.pt"
         print(f"alp pretrain: {cfg['name']} ({args.scale}) update {trainer.update}/{trainer.num_updates}, "
               f"{trainer.frames} frames -> {out / what}")
+    return code
+
+
+def run_contrastive(cfg: dict, out: Path, args) -> int:
+    from alp.ssl.trainer import train_contrastive
+
+    code, tr = train_contrastive(cfg, out, resume=args.resume, max_steps=args.max_updates)
+    if code == 0:
+        last = tr.evals[-1]
+        what = "repr.pt" if (out / "repr.pt").exists() else "checkpoint.pt"
+        print(f"alp pretrain: {cfg['name']} ({args.scale}) step {tr.step}/{tr.num_steps}: held-out loss "
+              f"{last['heldout/loss']:.3f}, contrastive accuracy {last['heldout/accuracy']:.3f} "
+              f"(chance {last['heldout/chance']:.3f}) -> {out / what}")
     return code
 
 
@@ -74,6 +94,7 @@ def run_eval_policy(args) -> int:
     run = Path(args.run)
     stem = f"eval_policy_{args.split if args.split in ('train', 'test') else 'scenes'}_{args.checkpoint}"
     trajectories = res.pop("trajectories")
+    occupancy = res.pop("occupancy", {})
     out = run / f"{stem}.json"
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(json.dumps(res, indent=1))
@@ -81,6 +102,11 @@ def run_eval_policy(args) -> int:
     first = dict(sorted(trajectories.items())[:6])  # a picture of the first six scenes
     png = render_scene_maps(first, run / f"{stem}.png", trajectories=True,
                             title=f"{res['method']} ({args.checkpoint}) on fixed {args.split} episodes")
+    if occupancy:  # map explorer: its occupancy map beside the true map, first episode of each scene
+        from alp.explore.map_explorer import render_occupancy
+        for k, (scene, (omap, xy)) in enumerate(sorted(occupancy.items())[:6]):
+            render_occupancy(omap, scene, xy, run / f"{stem}_occupancy_{scene.replace(':', '_')}.png",
+                             title=f"{res['method']} on {scene}, episode 0")
     print(f"alp eval-policy: {res['method']} {args.checkpoint} on {len(res['episodes'])} {args.split} episodes: "
           f"mean coverage {res['mean']:.3f} ± {res['sem']:.3f} -> {out}, {png}")
     if args.against:

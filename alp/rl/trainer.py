@@ -43,7 +43,7 @@ class Networks:
     actor_critic: ActorCritic
     aux_losses: dict[str, nn.Module]
     reward_model: nn.Module | None
-    representation: nn.Module  # the backbone exported as repr.pt
+    representation: nn.Module | None  # the backbone exported as repr.pt (None: no repr.pt)
 
     def modules(self) -> dict[str, nn.Module]:
         out = {"actor_critic": self.actor_critic}
@@ -58,8 +58,8 @@ def build_networks(cfg: dict) -> Networks:
     bcfg = cfg["model"]["backbone"]
     make_backbone = lambda: build_backbone(bcfg["arch"], bcfg["width"], bcfg["norm"], bcfg["input_pool"])  # noqa
     method = cfg["method"]
-    if method["policy"] not in ("learned", "random"):
-        raise UserError(f"method.policy {method['policy']!r}; valid: learned, random")
+    if method["policy"] not in ("learned", "random", "map"):
+        raise UserError(f"method.policy {method['policy']!r}; valid: learned, random, map")
     if cfg["model"]["core"] not in ActorCritic.CORES:
         raise UserError(f"model.core {cfg['model']['core']!r}; valid: {', '.join(ActorCritic.CORES)}")
     policy_backbone = make_backbone()
@@ -73,9 +73,18 @@ def build_networks(cfg: dict) -> Networks:
         enc = make_backbone() if icfg["encoder"] == "own" else None
         aux["idm"] = IDMLoss(policy_backbone.features_dim, icfg["k"], NUM_ACTIONS, enc, icfg["proj_hidden"],
                              icfg["proj_dim"], icfg["pred_hidden"], icfg["max_windows"])
+    ccfg = cfg.get("contrastive")  # contrastive ALP (issue 11): CPC on M_repr beside IDM
+    if ccfg and ccfg.get("type", "none") != "none":
+        if ccfg["type"] != "cpc":
+            raise UserError(f"contrastive.type {ccfg['type']!r}; valid: cpc, none")
+        from alp.rl.contrastive import CPCAuxLoss
+        aux["cpc"] = CPCAuxLoss(policy_backbone.features_dim, ccfg["proj_hidden"], ccfg["proj_dim"],
+                                ccfg["pred_hidden"], ccfg["max_offset"], ccfg["max_anchors"])
     reward_model = build_reward_model(cfg["reward"], policy_backbone.features_dim, make_backbone, policy_backbone)
     rep = method["representation"]
-    if rep == "policy":
+    if rep == "none":  # map_explorer: no representation is learned, downstream starts from scratch/ImageNet
+        representation = None
+    elif rep == "policy":
         representation = policy_backbone
     elif rep == "reward":
         if reward_model is None or getattr(reward_model, "encoder", None) is None:
@@ -86,7 +95,7 @@ def build_networks(cfg: dict) -> Networks:
             raise UserError("method.representation=idm needs idm.enabled=true and idm.encoder=own")
         representation = aux["idm"].encoder
     else:
-        raise UserError(f"method.representation {rep!r}; valid: policy, reward, idm")
+        raise UserError(f"method.representation {rep!r}; valid: policy, reward, idm, none")
     return Networks(ac, aux, reward_model, representation)
 
 
@@ -270,7 +279,11 @@ class Pretrainer:
         per_update = self.T * self.num_envs * self.dist.world_size
         self.num_updates = max(1, int(cfg["total_frames"]) // per_update)
         self.max_updates = max_updates  # stop early (tests, benchmarks) without changing the schedule
-        self.random_policy = cfg["method"]["policy"] == "random"
+        self.random_policy = cfg["method"]["policy"] in ("random", "map")  # no learned policy
+        self.explorers = None  # map_explorer (issue 11): one occupancy-map explorer per env
+        if cfg["method"]["policy"] == "map":
+            from alp.explore.map_explorer import ExplorerPool
+            self.explorers = ExplorerPool(int(cfg["num_envs"]), cfg.get("explorer"))
         # Everything is checked before anything is created: a run that cannot start
         # leaves no run dir behind (so the corrected command is not refused).
         ckpt_path = self._ckpt_path()
@@ -339,7 +352,8 @@ class Pretrainer:
         if not self.random_policy:
             icfg = cfg["idm"]
             self.ppo = PPO.from_config(cfg["ppo"], self.nets.actor_critic, self.nets.aux_losses,
-                                       {"idm": icfg["coef"]}, grad_hook)
+                                       {"idm": icfg["coef"], "cpc": (cfg.get("contrastive") or {}).get("coef", 1.0)},
+                                       grad_hook)
             if self.nets.reward_model is not None:
                 r = cfg["reward"]
                 self.reward_trainer = RewardTrainer(self.nets.reward_model, r["lr"], r["epochs"],
@@ -422,6 +436,8 @@ class Pretrainer:
             self.trackers[i] = _coverage_tracker(scene) if scene is not None else None
             self.ep_poses[i] = [] if pose is None else [np.asarray(pose, dtype=np.float64)]
             self.ep_coverage[i] = self.trackers[i].update(pose) if self.trackers[i] is not None else 0.0
+            if self.explorers is not None:
+                self.explorers.start(i, _info_at(infos, "depth", j), pose)
 
     def _observe_step(self, infos: dict, dones: np.ndarray, offset: int = 0, step_index: int = -1) -> None:
         """Episode bookkeeping after vector step ``step_index`` for the envs ``offset ..
@@ -459,6 +475,8 @@ class Pretrainer:
                     self.ep_poses[i].append(np.asarray(pose, dtype=np.float64))
                     if self.trackers[i] is not None:
                         self.ep_coverage[i] = self.trackers[i].update(pose)
+                if self.explorers is not None:
+                    self.explorers.observe(i, _info_at(infos, "depth", j), pose, _info_at(infos, "blocked", j))
         if dones.any():
             self._start_episodes(infos, dones, offset)
 
@@ -516,7 +534,11 @@ class Pretrainer:
         """Act for envs ``sl`` at step t and send the actions to their workers (the state is updated in place)."""
         t0 = time.perf_counter()
         s, n = self.storage, sl.stop - sl.start
-        if self.random_policy:
+        if self.explorers is not None:
+            actions = torch.from_numpy(self.explorers.act(sl))
+            log_probs = torch.zeros(n)
+            values = torch.zeros(n)
+        elif self.random_policy:
             actions = torch.from_numpy(self.np_rng.integers(NUM_ACTIONS, size=n)).long()
             log_probs = torch.full((n,), -math.log(NUM_ACTIONS))
             values = torch.zeros(n)
@@ -618,6 +640,8 @@ class Pretrainer:
             if self.reward_trainer is not None:
                 rm = self.reward_trainer.update(frames, feats, cache)
                 metrics.update({f"reward/{k}": v for k, v in rm.items()})
+            if hasattr(self.nets.reward_model, "after_update"):  # a momentum encoder follows M_repr
+                self.nets.reward_model.after_update()
             if self.dist.enabled:
                 for m in self.nets.modules().values():
                     ddp.all_reduce_buffers(m)
@@ -717,8 +741,9 @@ class Pretrainer:
         if self.is_main:
             from alp.provenance import code_version
 
-            export_representation(self.nets.representation, self.cfg, self.run_dir / "repr.pt",
-                                  {"update": self.update, "frames": self.frames, "code_version": code_version()})
+            if self.nets.representation is not None:
+                export_representation(self.nets.representation, self.cfg, self.run_dir / "repr.pt",
+                                      {"update": self.update, "frames": self.frames, "code_version": code_version()})
             if self.collector is not None:
                 self.collector.writer.close()
             if self.frame_store is not None:
@@ -779,6 +804,7 @@ class Pretrainer:
             np.zeros((0, self.num_envs), np.int8),
             "last_trajectories": self.last_trajectories,
             "code_version": self._code_version,
+            "explorers": self.explorers.state_dict() if self.explorers is not None else None,
             "restarts": {"count": self.worker_restarts, "envs": sorted(self.restarted_envs),
                          "log": list(self.restart_log)},
         }
@@ -826,6 +852,8 @@ class Pretrainer:
         if self.collector is not None and ckpt["collector"]:
             self.collector.load_state_dict(ckpt["collector"])
         self._frame_chunks = ckpt.get("frame_chunks") or 0
+        if self.explorers is not None and ckpt.get("explorers"):  # after the replay, which rebuilt them
+            self.explorers.load_state_dict(ckpt["explorers"])
 
     def _replay(self, actions: np.ndarray, restarts: list[tuple[int, int]] = ()):
         """Step the freshly reset envs through the recorded actions (episode bookkeeping
