@@ -51,7 +51,9 @@ def test_coverage_beats_random_on_fixed_episodes(tmp_path):
     rnd = evaluate_policy(_run_dir(tmp_path, "random"), **kw)
     p = paired(ex, rnd)
     assert p["pairs"] == 3 and p["a_better"] >= 2, (ex["episodes"], rnd["episodes"])
-    assert ex["mean"] > rnd["mean"] + 0.1, (ex["mean"], rnd["mean"])
+    # Relative: coverage is a share of the whole reachable floor, which the prepared maps
+    # (protocol v2) made several times larger than 160 steps can cover.
+    assert ex["mean"] > 1.5 * rnd["mean"], (ex["mean"], rnd["mean"])
     assert set(ex["occupancy"]) == set(SCENES.split(","))
 
 

@@ -98,7 +98,7 @@ def test_collect_is_deterministic_and_resumes_exactly(tmp_path, eval_set):
     ce.CocoWriter = Interrupting
     try:
         with pytest.raises(KeyboardInterrupt):
-            collect_eval({}, "test", 3, out, seed=7, progress=False)
+            collect_eval({}, "test", 3, out, seed=7, progress=False, min_instances=0)
     finally:
         ce.CocoWriter = real
     status = json.loads((out / "status.json").read_text())
@@ -108,7 +108,7 @@ def test_collect_is_deterministic_and_resumes_exactly(tmp_path, eval_set):
 
     with pytest.raises(UserError, match="partial"):
         load_dataset(out)
-    collect_eval({}, "test", 3, out, seed=7, resume=True, progress=False)
+    collect_eval({}, "test", 3, out, seed=7, resume=True, progress=False, min_instances=0)
     a = json.loads((out / "annotations.json").read_text())
     b = json.loads((eval_set / "annotations.json").read_text())
     assert a["annotations"] == b["annotations"] and a["images"] == b["images"]
