@@ -55,6 +55,9 @@ reward:
   crl_hidden: 128
   crl_out: 128
   temperature: 0.07
+speed:
+  legacy_update: false  # true: the update as before issue 10 (inputs prepared in every minibatch, IDM
+                        # projection per window position, for-loop Adam), to time old vs new side by side
 collect:
   enabled: true
   images_per_scene: 10000  # paper: 10,000 labelled images per train scene... sampled 100 times

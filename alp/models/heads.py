@@ -38,9 +38,20 @@ class IDMHead(nn.Module):
         logits = self.pred(z.reshape(B, -1))             # [B, (k+1)*P] -> [B, k*A]
         return logits.view(B, self.k, self.num_actions)  # chunked by every A units
 
-    def loss(self, window_feats: torch.Tensor, actions: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Cross-entropy averaged over the k steps; ``actions`` ``[B, k]`` int64."""
-        logits = self(window_feats)
+    def predict(self, window_z: torch.Tensor) -> torch.Tensor:
+        """Projected windows ``[B, k+1, P]`` (``proj`` of each frame) -> logits ``[B, k, num_actions]``.
+
+        ``forward`` is ``predict(proj(window_feats))``; the IDM loss instead projects each
+        frame once and gathers its windows from the projections, since a frame sits in up to
+        k+1 windows (the same values; 9x fewer projection rows at k = 8)."""
+        B = window_z.shape[0]
+        return self.pred(window_z.reshape(B, -1)).view(B, self.k, self.num_actions)
+
+    def loss(self, window_feats: torch.Tensor | None, actions: torch.Tensor,
+             window_z: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """Cross-entropy averaged over the k steps; ``actions`` ``[B, k]`` int64. Pass either
+        ``window_feats`` ``[B, k+1, D]`` or their projections ``window_z`` ``[B, k+1, P]``."""
+        logits = self(window_feats) if window_z is None else self.predict(window_z)
         loss = F.cross_entropy(logits.reshape(-1, self.num_actions), actions.reshape(-1))
         acc = (logits.argmax(-1) == actions).float().mean()
         return {"loss": loss, "accuracy": acc.detach()}

@@ -230,6 +230,9 @@ class IDMLoss(nn.Module):
         self.head = IDMHead(features_dim, k, num_actions, proj_hidden, proj_dim, pred_hidden)
         self.encoder = encoder
         self.max_windows = max_windows  # 0: use every valid window
+        # False restores the pre-issue-10 path (speed.legacy_update): the projection MLP run on
+        # every window position instead of once per frame (same values, other rounding).
+        self.project_frames = True
 
     def forward(self, batch: dict, feats: torch.Tensor | None) -> dict[str, torch.Tensor]:
         obs = batch["obs"]  # [T+1, n, H, W, 3]
@@ -245,9 +248,12 @@ class IDMLoss(nn.Module):
             t_idx, n_idx = t_idx[keep], n_idx[keep]
         offs = torch.arange(self.k + 1, device=feats.device)
         tt = t_idx[:, None] + offs                                   # [W, k+1]
-        window_feats = feats[tt, n_idx[:, None]]                     # [W, k+1, D]
         actions = batch["actions"][tt[:, :-1], n_idx[:, None]]       # [W, k]
-        out = self.head.loss(window_feats, actions)
+        if self.project_frames:
+            z = self.head.proj(feats)                                # [T+1, n, D] -> [T+1, n, P]
+            out = self.head.loss(None, actions, window_z=z[tt, n_idx[:, None]])  # windows [W, k+1, P]
+        else:
+            out = self.head.loss(feats[tt, n_idx[:, None]], actions)  # windows [W, k+1, D]
         out["windows"] = torch.tensor(float(t_idx.numel()))
         return out
 

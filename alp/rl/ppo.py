@@ -36,28 +36,39 @@ class PPO:
                  aux_coefs: dict[str, float] | None = None, lr: float = 2.5e-4, eps: float = 1e-5,
                  epochs: int = 4, num_minibatches: int = 2, value_coef: float = 0.5,
                  entropy_coef: float = 0.01, max_grad_norm: float = 0.5, clip_value_loss: bool = True,
-                 grad_hook: Callable[[list[nn.Parameter]], None] | None = None):
+                 grad_hook: Callable[[list[nn.Parameter]], None] | None = None, legacy_update: bool = False):
         self.actor_critic = actor_critic
+        # legacy_update (config ``speed.legacy_update``): the pre-issue-10 path, kept so that
+        # ``alp bench pretrain`` can time old and new side by side. The new path computes the
+        # same function: each frame's normalised, pooled input once per update instead of once
+        # per minibatch (bit-identical), the IDM projection once per frame instead of once per
+        # window position, and Adam's fused CPU kernel (the last two differ by rounding only).
+        self.legacy_update = bool(legacy_update)
         self.aux_losses = nn.ModuleDict(aux_losses or {})
         self.aux_coefs = {k: (aux_coefs or {}).get(k, 1.0) for k in self.aux_losses}
         self.epochs, self.num_minibatches = epochs, num_minibatches
         self.value_coef, self.entropy_coef = value_coef, entropy_coef
         self.max_grad_norm, self.clip_value_loss = max_grad_norm, clip_value_loss
         self.params = unique_params([actor_critic, self.aux_losses])
-        self.optimizer = torch.optim.Adam(self.params, lr=lr, eps=eps)
+        fused = {} if self.legacy_update else {"fused": True}  # one kernel over all tensors: 27 -> 7 ms a step
+        self.optimizer = torch.optim.Adam(self.params, lr=lr, eps=eps, **fused)
         self.grad_hook = grad_hook  # DD-PPO: all-reduce gradients across ranks
 
     @classmethod
-    def from_config(cls, cfg: dict, actor_critic, aux_losses, aux_coefs, grad_hook=None) -> "PPO":
+    def from_config(cls, cfg: dict, actor_critic, aux_losses, aux_coefs, grad_hook=None,
+                    legacy_update: bool = False) -> "PPO":
         return cls(actor_critic, aux_losses, aux_coefs, lr=cfg["lr"], eps=cfg["eps"], epochs=cfg["epochs"],
                    num_minibatches=cfg["num_minibatches"], value_coef=cfg["value_coef"],
                    entropy_coef=cfg["entropy_coef"], max_grad_norm=cfg["max_grad_norm"],
-                   clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook)
+                   clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook, legacy_update=legacy_update)
 
     def minibatch_loss(self, batch: dict, clip: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         ac = self.actor_critic
         T1, n = batch["obs"].shape[:2]
-        feats = ac.encode(batch["obs"].flatten(0, 1)).view(T1, n, -1)  # [T+1, n, ...] -> [T+1, n, D]
+        if "inputs" in batch:  # prepared once per update (see ``update``)
+            feats = ac.encode_inputs(batch["inputs"].flatten(0, 1)).view(T1, n, -1)
+        else:
+            feats = ac.encode(batch["obs"].flatten(0, 1)).view(T1, n, -1)  # [T+1, n, ...] -> [T+1, n, D]
         log_probs, values, entropy = ac.evaluate_actions(
             feats[:-1], batch["prev_actions"][:-1], batch["state"], batch["masks"][:-1], batch["actions"])
         ratio = torch.exp(log_probs - batch["log_probs"])
@@ -83,6 +94,23 @@ class PPO:
         metrics["ppo/total_loss"] = loss.detach()
         return loss, metrics
 
+    @torch.no_grad()
+    def prepare_inputs(self, obs: torch.Tensor, chunk: int = 1024) -> torch.Tensor | None:
+        """``[T+1, N, H, W, 3]`` uint8 frames -> the backbone body's inputs ``[T+1, N, 3, h, w]``
+        (float, channels-last), or None for a backbone without a separate input stage.
+
+        The uint8 -> float conversion, pooling and normalisation have no parameters, so they
+        are the same in every epoch: done once here instead of in each of the 4 x 2 minibatch
+        passes (measured: ~110 ms of a ~470 ms minibatch step at cpu scale, 1 thread).
+        """
+        ac = self.actor_critic
+        if not ac.has_input_stage():
+            return None
+        T1, N = obs.shape[:2]
+        flat = obs.flatten(0, 1)
+        x = torch.cat([ac.prepare_inputs(flat[i:i + chunk]) for i in range(0, flat.shape[0], chunk)])
+        return x.view(T1, N, *x.shape[1:])  # a view of the channels-last [T1*N, 3, h, w]
+
     def update(self, storage: RolloutStorage, advantages: torch.Tensor, returns: torch.Tensor,
                clip: float, generator: torch.Generator | None = None) -> dict[str, float]:
         """``epochs`` passes of ``num_minibatches`` recurrent minibatches; returns mean metrics."""
@@ -90,8 +118,11 @@ class PPO:
         self.aux_losses.train()
         sums: dict[str, float] = {}
         count = 0
+        inputs = None if self.legacy_update else self.prepare_inputs(storage.obs)
         for _ in range(self.epochs):
             for batch in storage.recurrent_minibatches(advantages, returns, self.num_minibatches, generator):
+                if inputs is not None:
+                    batch["inputs"] = inputs[:, batch["env_idx"]]
                 loss, metrics = self.minibatch_loss(batch, clip)
                 if not torch.isfinite(loss):
                     raise NonFiniteLoss(f"PPO loss is {loss.item()} "

@@ -241,8 +241,11 @@ class Pretrainer:
         self.reward_trainer = None
         if not self.random_policy:
             icfg = cfg["idm"]
+            legacy = bool((cfg.get("speed") or {}).get("legacy_update", False))  # issue 10: old path, for benches
+            if "idm" in self.nets.aux_losses:
+                self.nets.aux_losses["idm"].project_frames = not legacy
             self.ppo = PPO.from_config(cfg["ppo"], self.nets.actor_critic, self.nets.aux_losses,
-                                       {"idm": icfg["coef"]}, grad_hook)
+                                       {"idm": icfg["coef"]}, grad_hook, legacy_update=legacy)
             if self.nets.reward_model is not None:
                 r = cfg["reward"]
                 self.reward_trainer = RewardTrainer(self.nets.reward_model, r["lr"], r["epochs"],
