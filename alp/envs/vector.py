@@ -22,7 +22,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from alp.envs.doom_env import make_env
+from alp.envs.doom_env import StepInfo, make_env
 
 _BUFFERS = {"rgb": np.uint8, "depth": np.float32, "instances": np.int32}
 
@@ -49,56 +49,87 @@ def _child_pids(pid: int) -> list[int]:
     return out
 
 
-def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: dict) -> None:
+# ---- the step protocol (issue 10) --------------------------------------------------
+# A step is two semaphore posts and no pickling: the parent writes the command and action
+# into the worker's slot of a shared array and posts ``go``; the worker writes the step's
+# scalars into its slot of ``res`` (and the frame into shared memory) and posts ``done``.
+# Measured here, a pipe round trip with pickled tuples cost ~60 us plus ~40 us of
+# (un)pickling and dict building per env step; semaphores are futexes. The pipe remains for
+# the rare, variable-size messages: reset options, errors, and the objects of a label read.
+# Labels are decoded in the worker only when the parent reads them (``StepInfo``): a
+# rollout that does not collect pays nothing for them, as with an in-process env.
+CMD_STEP, CMD_RESET, CMD_LABELS, CMD_CLOSE, CMD_CRASH = range(5)
+OK, ERROR = 1.0, -1.0
+# res slot: status, pose (3), final pose (3), episode_id, step, blocked, end, terminated, truncated
+RES = 13
+SCENE_BYTES = 128
+
+
+def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: dict, ctl, res, scenes,
+            go, done) -> None:
+    import os
     import signal
 
     # Ctrl-C in a terminal reaches the whole process group: let the parent decide
     # (checkpoint, then close us) instead of workers dying mid-step.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     buf = _views(shared, shapes, index)
+    ctl_v = np.frombuffer(ctl, dtype=np.int64).reshape(-1, 2)[index]
+    res_v = np.frombuffer(res, dtype=np.float64).reshape(-1, RES)[index]
+    scene_v = np.frombuffer(scenes, dtype=np.uint8).reshape(-1, SCENE_BYTES)[index]
+    parent = os.getppid()
     env = None
+    info: dict = {}
     try:
         env = make_env(env_cfg)
 
         def publish(obs, info, end=False, term=False, trunc=False, final_pose=None):
-            """Write arrays to shared memory; return a compact tuple for the pipe (plain
-            Python scalars pickle several times faster than a dict holding arrays)."""
+            """Frame to shared memory, the step's scalars to this worker's ``res`` slot."""
             buf["rgb"][...] = obs["rgb"]
-            objects = ()
-            if "depth" in buf:
-                buf["depth"][...] = info["depth"]
-                buf["instances"][...] = info["instances"]
-                objects = tuple((o["object_id"], o["category_id"], o["thing"], tuple(o["bbox"])) for o in info["objects"])
-            pose = tuple(float(v) for v in info["pose"])
-            fp = None if final_pose is None else tuple(float(v) for v in final_pose)
-            return (pose, info["scene"], info["episode_id"], info["step"], bool(info["blocked"]), end, term, trunc,
-                    fp, objects)
+            name = str(info["scene"]).encode()[:SCENE_BYTES]
+            if bytes(scene_v[:len(name) + 1]) != name + b"\0":
+                scene_v[:] = 0
+                scene_v[:len(name)] = np.frombuffer(name, np.uint8)
+            fp = (np.nan, np.nan, np.nan) if final_pose is None else final_pose
+            res_v[1:] = (*info["pose"], *fp, info["episode_id"], info["step"], bool(info["blocked"]), end, term,
+                         trunc)
+            res_v[0] = OK
 
         first = True
         while True:
-            cmd, arg = pipe.recv()
-            if cmd == "reset":
-                obs, info = env.reset(seed=seed if first else None, options=arg)
-                first = False
-                pipe.send(("ok", publish(obs, info)))
-            elif cmd == "step":
+            while not go.acquire(timeout=1.0):
+                if os.getppid() != parent:  # the parent died without closing us
+                    return
+            cmd, arg = int(ctl_v[0]), int(ctl_v[1])
+            if cmd == CMD_STEP:
                 obs, rew, term, trunc, info = env.step(arg)
                 final_pose = None
                 if term or trunc:
                     final_pose = info["pose"]
                     obs, info = env.reset()
-                pipe.send(("ok", publish(obs, info, bool(term or trunc), bool(term), bool(trunc), final_pose)))
-            elif cmd == "crash":  # for tests: die the way a segfaulting ViZDoom does
-                import os
-
+                publish(obs, info, bool(term or trunc), bool(term), bool(trunc), final_pose)
+            elif cmd == CMD_RESET:
+                obs, info = env.reset(seed=seed if first else None, options=pipe.recv())
+                first = False
+                publish(obs, info)
+            elif cmd == CMD_LABELS:  # decode this step's labels (lazy in DoomEnv too)
+                buf["depth"][...] = info["depth"]
+                buf["instances"][...] = info["instances"]
+                pipe.send(tuple((o["object_id"], o["category_id"], o["thing"], tuple(o["bbox"]))
+                                for o in info["objects"]))
+                res_v[0] = OK
+            elif cmd == CMD_CRASH:  # for tests: die the way a segfaulting ViZDoom does
                 os._exit(1)
-            elif cmd == "close":
+            elif cmd == CMD_CLOSE:
                 break
+            done.release()
     except (KeyboardInterrupt, EOFError):
         pass
     except Exception:
         try:
-            pipe.send(("error", traceback.format_exc()))
+            pipe.send(traceback.format_exc())
+            res_v[0] = ERROR
+            done.release()
         except Exception:
             pass
     finally:
@@ -135,6 +166,16 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         self._shared = {k: self._ctx.RawArray("b", int(np.prod(s)) * np.dtype(_BUFFERS[k]).itemsize)
                         for k, s in self._shapes.items()}
         self._bufs = _views(self._shared, self._shapes)
+        N = self.num_envs
+        self._ctl_raw = self._ctx.RawArray("b", N * 2 * 8)           # [N, 2] int64: command, action
+        self._res_raw = self._ctx.RawArray("b", N * RES * 8)         # [N, RES] float64: step scalars
+        self._scene_raw = self._ctx.RawArray("b", N * SCENE_BYTES)   # [N, SCENE_BYTES] scene names
+        self._ctl = np.frombuffer(self._ctl_raw, dtype=np.int64).reshape(N, 2)
+        self._res = np.frombuffer(self._res_raw, dtype=np.float64).reshape(N, RES)
+        self._scene_bytes = np.frombuffer(self._scene_raw, dtype=np.uint8).reshape(N, SCENE_BYTES)
+        self._go: list = [None] * N
+        self._done: list = [None] * N
+        self._generation = np.zeros(N, dtype=np.int64)  # steps taken, to refuse stale label reads
         self.restarts = np.zeros(self.num_envs, dtype=np.int64)
         self._last_episode = np.full(self.num_envs, -1, dtype=np.int64)  # per worker, for restarts
         self._sent: dict[int, bool] = {}  # env -> whether its step command went out (False: dead pipe)
@@ -149,41 +190,46 @@ class DoomVectorEnv(gym.vector.VectorEnv):
     def _start(self, i: int) -> None:
         parent, child = self._ctx.Pipe()
         seed = self.seed + i
-        p = self._ctx.Process(target=_worker, args=(i, self.env_cfg, seed, child, self._shared, self._shapes),
+        # fresh semaphores per worker start: a killed worker may have left a count behind
+        self._go[i], self._done[i] = self._ctx.Semaphore(0), self._ctx.Semaphore(0)
+        p = self._ctx.Process(target=_worker, args=(i, self.env_cfg, seed, child, self._shared, self._shapes,
+                                                    self._ctl_raw, self._res_raw, self._scene_raw, self._go[i],
+                                                    self._done[i]),
                               daemon=True, name=f"alp-doom-{i}")
         p.start()
         child.close()
         self._procs[i], self._pipes[i] = p, parent
 
     def _recv(self, i: int) -> tuple[str, Any]:
-        pipe = self._pipes[i]
-        try:
-            # Poll in slices and check the process: a killed worker's pipe does not
-            # reach EOF while its ViZDoom engine (which inherited the pipe) lives on.
+        """Wait for worker ``i``'s answer: ("ok", its step scalars), ("error", traceback) or ("dead", None)."""
+        done = self._done[i]
+        # Wait in slices and check the process: a killed worker never posts, and its
+        # ViZDoom engine (which inherited the pipe) may live on.
+        if not done.acquire(timeout=0.05):
             deadline = time.monotonic() + self.timeout
-            while not pipe.poll(0.05):
+            while not done.acquire(timeout=0.05):
                 if not self._procs[i].is_alive() or time.monotonic() > deadline:
                     return "dead", None
-            status, msg = pipe.recv()
-        except (EOFError, ConnectionResetError, BrokenPipeError, OSError):
-            return "dead", None
-        if status != "ok":
-            return status, msg
+        if self._res[i, 0] == ERROR:
+            try:
+                return "error", self._pipes[i].recv()
+            except (EOFError, OSError):
+                return "dead", None
         if not self._engine_pids[i]:
             self._engine_pids[i] = _child_pids(self._procs[i].pid)
-        pose, scene, ep, step, blocked, end, term, trunc, fp, objects = msg
-        return "ok", {"pose": pose, "scene": scene, "episode_id": ep, "step": step, "blocked": blocked,
-                      "episode_end": end, "terminated": term, "truncated": trunc,
-                      "final_pose": fp if fp is not None else (np.nan, np.nan, np.nan),
-                      "objects": [{"object_id": o[0], "category_id": o[1], "thing": o[2], "bbox": list(o[3])}
-                                  for o in objects]}
+        return "ok", None
 
-    def _send(self, i: int, msg) -> bool:
+    def _command(self, i: int, cmd: int, arg: int = 0, payload=None) -> bool:
+        """Post a command to worker ``i`` (``payload`` goes by pipe); False if it is gone."""
         try:
-            self._pipes[i].send(msg)
-            return True
+            if payload is not None or cmd == CMD_RESET:
+                self._pipes[i].send(payload)
         except (BrokenPipeError, ConnectionResetError, OSError):
             return False
+        self._res[i, 0] = 0.0
+        self._ctl[i] = (cmd, arg)
+        self._go[i].release()
+        return True
 
     def _restart(self, i: int) -> dict:
         p = self._procs[i]
@@ -194,36 +240,56 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         self._kill_engines(i)
         self.restarts[i] += 1
         self._start(i)
-        self._send(i, ("reset", {"episode": int(self._last_episode[i]) + 1}))
+        self._command(i, CMD_RESET, payload={"episode": int(self._last_episode[i]) + 1})
         status, info = self._recv(i)
         if status != "ok":
             raise RuntimeError(f"worker {i} failed again after a restart: {info}")
-        info.update(episode_end=True, worker_restarted=True, truncated=True)
-        return info
+        r = self._res[i]
+        r[10], r[12] = 1.0, 1.0  # the lost episode ended (truncated); no final pose (NaN)
+        r[11] = 0.0
+        r[4:7] = np.nan
+        return {"worker_restarted": True}
 
     def _gather(self, results: list[dict], idx: slice = slice(None)) -> dict[str, Any]:
-        """Infos of the envs ``idx`` (all by default), from their workers' results."""
+        """Infos of the envs ``idx`` (all by default) from their ``res`` slots; ``results``
+        holds one dict per env (``worker_restarted`` for a replaced worker)."""
         n = len(results)
-        self._last_episode[idx] = [r["episode_id"] for r in results]
-        infos: dict[str, Any] = {
-            "pose": np.array([r["pose"] for r in results], dtype=np.float64),
-            "scene": np.array([r["scene"] for r in results], dtype=object),
-            "episode_id": np.array([r["episode_id"] for r in results]),
-            "step": np.array([r["step"] for r in results]),
-            "blocked": np.array([r.get("blocked", False) for r in results]),
-            "episode_end": np.array([r.get("episode_end", False) for r in results]),
-            "worker_restarted": np.array([r.get("worker_restarted", False) for r in results]),
-            "final_pose": np.array([r["final_pose"] for r in results], dtype=np.float64),
+        r = self._res[idx]
+        self._last_episode[idx] = r[:, 7].astype(np.int64)
+        names = [bytes(b).rstrip(b"\0").decode() for b in self._scene_bytes[idx]]
+        base: dict[str, Any] = {
+            "pose": r[:, 1:4].copy(),
+            "scene": np.array(names, dtype=object),
+            "episode_id": r[:, 7].astype(np.int64),
+            "step": r[:, 8].astype(np.int64),
+            "blocked": r[:, 9] > 0,
+            "episode_end": r[:, 10] > 0,
+            "worker_restarted": np.array([bool(x.get("worker_restarted", False)) for x in results]),
+            "final_pose": r[:, 4:7].copy(),
         }
+        if not self.labels:
+            return base
+        envs = range(self.num_envs)[idx]
+        gen = self._generation[idx].copy()
+        return StepInfo(base, lambda: self._read_labels(envs, idx, gen, n))
+
+    def _read_labels(self, envs: range, idx: slice, gen: np.ndarray, n: int) -> dict[str, Any]:
+        """Depth, instances and objects of the last step of ``envs``, decoded by their workers now."""
+        if not np.array_equal(self._generation[idx], gen) or any(i in self._sent for i in envs):
+            raise RuntimeError("DoomVectorEnv: labels (depth, instances, objects) of a step must be read "
+                               "before those envs step again")
+        for i in envs:
+            self._command(i, CMD_LABELS)
         objects = np.empty(n, dtype=object)
-        for i, r in enumerate(results):
-            objects[i] = r.get("objects", [])
-        infos["objects"] = objects
-        if self.labels:
-            # Copies: the shared buffers are overwritten by the next step.
-            infos["depth"] = self._bufs["depth"][idx].copy()
-            infos["instances"] = self._bufs["instances"][idx].copy()
-        return infos
+        for j, i in enumerate(envs):
+            status, msg = self._recv(i)
+            if status != "ok":
+                raise RuntimeError(f"worker {i} failed while decoding labels ({status}): {msg}")
+            objects[j] = [{"object_id": o[0], "category_id": o[1], "thing": o[2], "bbox": list(o[3])}
+                          for o in self._pipes[i].recv()]
+        # Copies: the shared buffers are overwritten by the next step.
+        return {"depth": self._bufs["depth"][idx].copy(), "instances": self._bufs["instances"][idx].copy(),
+                "objects": objects}
 
     # ---- VectorEnv API ---------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -236,12 +302,13 @@ class DoomVectorEnv(gym.vector.VectorEnv):
                 self._start(i)
         results = []
         for i in range(self.num_envs):
-            self._send(i, ("reset", options))
+            self._command(i, CMD_RESET, payload=options)
         for i in range(self.num_envs):
             status, info = self._recv(i)
             if status == "error":
                 raise RuntimeError(f"worker {i} failed:\n{info}")
-            results.append(info if status == "ok" else self._restart(i))
+            results.append({} if status == "ok" else self._restart(i))
+        self._generation += 1
         return {"rgb": self._bufs["rgb"].copy()}, self._gather(results)
 
     def step(self, actions):
@@ -256,7 +323,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         envs = range(self.num_envs)[idx]
         actions = np.asarray(actions).reshape(len(envs))
         for i, a in zip(envs, actions):
-            self._sent[i] = self._send(i, ("step", int(a)))
+            self._sent[i] = self._command(i, CMD_STEP, int(a))
 
     def step_recv(self, idx: slice = slice(None)):
         """Results of the envs ``idx`` (obs, rewards, terminated, truncated, infos), each of their length."""
@@ -267,11 +334,12 @@ class DoomVectorEnv(gym.vector.VectorEnv):
             status, info = self._recv(i) if self._sent.pop(i) else ("dead", None)
             if status == "error":
                 raise RuntimeError(f"worker {i} failed:\n{info}")
-            results.append(info if status == "ok" else self._restart(i))
+            results.append({} if status == "ok" else self._restart(i))
+            self._generation[i] += 1
         infos = self._gather(results, idx)
         rewards = np.zeros(len(results), dtype=np.float32)  # the simulator gives none; rewards are intrinsic
-        terminated = np.array([r.get("terminated", False) for r in results])
-        truncated = np.array([r.get("truncated", False) for r in results])
+        terminated = self._res[idx, 11] > 0
+        truncated = self._res[idx, 12] > 0
         return {"rgb": self._bufs["rgb"][idx].copy()}, rewards, terminated, truncated, infos
 
     def _kill_engines(self, i: int) -> None:
@@ -299,7 +367,8 @@ class DoomVectorEnv(gym.vector.VectorEnv):
 
     def close_extras(self, **kwargs):
         for i in range(self.num_envs):
-            self._send(i, ("close", None))
+            if self._procs[i] is not None and self._procs[i].is_alive():
+                self._command(i, CMD_CLOSE)
         for i, p in enumerate(self._procs):
             if p is not None:
                 p.join(timeout=5)

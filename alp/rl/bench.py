@@ -27,13 +27,50 @@ def add_bench_args(p) -> None:
     p.add_argument("overrides", nargs="*", metavar="key=value")
 
 
+def split_variant(label: str) -> tuple[str, list[str], dict[str, str]]:
+    """``NAME:key=value,KEY=value`` -> (config name, config overrides, environment variables).
+
+    Keys in capitals are environment variables of the process that runs the config (for
+    example ``OMP_WAIT_POLICY=default``, which is read when torch loads); the others are
+    config overrides."""
+    name, _, variant = label.partition(":")
+    overrides, env = [], {}
+    for kv in (kv for kv in variant.split(",") if kv):
+        key, sep, val = kv.partition("=")
+        if not sep:
+            from alp.errors import UserError
+            raise UserError(f"config variant {label!r}: {kv!r} is not key=value")
+        if key.isupper():
+            env[key] = val
+        else:
+            overrides.append(kv)
+    return name, overrides, env
+
+
+def bench_one_process(label: str, scale: str, updates: int, overrides=()) -> dict:
+    """``bench_one`` in a fresh Python process, with the variant's environment variables set
+    (each measurement starts from the same state: no allocator, thread pool or OpenMP
+    setting left over from the configs run before it)."""
+    import os
+    import subprocess
+    import sys
+
+    _, _, env = split_variant(label)
+    args = json.dumps({"label": label, "scale": scale, "updates": updates, "overrides": list(overrides)})
+    proc = subprocess.run([sys.executable, "-m", "alp.rl.bench", args], env={**os.environ, **env},
+                          capture_output=True, text=True)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("BENCH_ROW ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"alp bench pretrain: {label} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return json.loads(lines[-1][len("BENCH_ROW "):])
+
+
 def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
     from alp.config import load_config
     from alp.rl.trainer import Pretrainer
 
     label = name
-    name, _, variant = name.partition(":")
-    extra = [kv for kv in variant.split(",") if kv]
+    name, extra, _ = split_variant(label)
     cfg = load_config(name, scale, ["log.progress=false", "collect.enabled=false", "log.checkpoint_every=0",
                                     "log.map_every=0", *overrides, *extra])
     with tempfile.TemporaryDirectory() as d:
@@ -65,10 +102,15 @@ def bench_pretrain(args) -> int:
     overrides = getattr(args, "overrides", None) or []
     out.mkdir(parents=True, exist_ok=True)
     repeats = max(1, int(getattr(args, "repeats", None) or 1))
+    from alp.config import load_config
+
+    for label in configs:  # bad names or keys: one clear error before anything runs
+        name, extra, _ = split_variant(label)
+        load_config(name, scale, [*overrides, *extra])
     runs: dict[str, list[dict]] = {name: [] for name in configs}
     for r in range(repeats):
         for name in configs:  # interleaved, so slow drifts in the machine's load hit every config
-            row = bench_one(name, scale, updates, overrides)
+            row = bench_one_process(name, scale, updates, overrides)
             runs[name].append(row)
             print(f"[{r + 1}/{repeats}] {name:>12}: {row['steps_per_s']:7.1f} agent steps/s  " +
                   "  ".join(f"{p} {row[f'share_{p}']:.0%}" for p in PARTS), flush=True)
@@ -278,3 +320,10 @@ def plot_learning(run_dir: str | Path, out_png: str | Path, smooth: int = 5,
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)
     plt.close(fig)
+
+
+if __name__ == "__main__":  # one measurement in a fresh process: ``bench_one_process``
+    import sys
+
+    _a = json.loads(sys.argv[1])
+    print("BENCH_ROW " + json.dumps(bench_one(_a["label"], _a["scale"], _a["updates"], _a["overrides"])), flush=True)
