@@ -24,6 +24,10 @@ def add_bench_args(p) -> None:
     p.add_argument("--updates", type=int, default=4, help="updates per config (the first is a warm-up)")
     p.add_argument("--scale", default="cpu", choices=["smoke", "cpu", "paper"])
     p.add_argument("--out", default="runs/bench/pretrain", help="where the table and figure go")
+    p.add_argument("--reference", choices=["sample-factory"], default=None,
+                   help="also run Sample Factory 2.1.1's ViZDoom APPO (benchmarks/sample_factory.sh, its own venv) "
+                        "in every round, interleaved with the configs (ppo_sf added if missing), and print the ratio")
+    p.add_argument("--reference-seconds", type=int, default=150, help="wall time of each Sample Factory run")
     p.add_argument("overrides", nargs="*", metavar="key=value")
 
 
@@ -65,6 +69,25 @@ def bench_one_process(label: str, scale: str, updates: int, overrides=()) -> dic
     return json.loads(lines[-1][len("BENCH_ROW "):])
 
 
+def sample_factory_steps(seconds: int) -> dict:
+    """One run of ``benchmarks/sample_factory.sh``: Sample Factory's agent steps/s."""
+    import os
+    import subprocess
+    import sys
+
+    from alp.errors import UserError
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "sample_factory.sh"
+    if not script.exists():
+        raise UserError(f"--reference sample-factory needs {script} (a source checkout of alp)")
+    proc = subprocess.run(["bash", str(script), str(seconds)], env={**os.environ, "ALP_PYTHON": sys.executable},
+                          capture_output=True, text=True)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("SF_AGENT_STEPS_PER_S ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"{script.name} failed (exit {proc.returncode}):\n{proc.stdout[-1500:]}\n{proc.stderr[-1500:]}")
+    return {"config": "sample-factory 2.1.1", "steps_per_s": float(lines[-1].split()[1]), "seconds": seconds}
+
+
 def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
     from alp.config import load_config
     from alp.rl.trainer import Pretrainer
@@ -102,6 +125,10 @@ def bench_pretrain(args) -> int:
     overrides = getattr(args, "overrides", None) or []
     out.mkdir(parents=True, exist_ok=True)
     repeats = max(1, int(getattr(args, "repeats", None) or 1))
+    reference = getattr(args, "reference", None)
+    if reference and "ppo_sf" not in configs:
+        configs = [*configs, "ppo_sf"]
+    ref_runs: list[dict] = []
     from alp.config import load_config
 
     for label in configs:  # bad names or keys: one clear error before anything runs
@@ -109,13 +136,27 @@ def bench_pretrain(args) -> int:
         load_config(name, scale, [*overrides, *extra])
     runs: dict[str, list[dict]] = {name: [] for name in configs}
     for r in range(repeats):
+        if reference:
+            ref_runs.append(sample_factory_steps(int(getattr(args, "reference_seconds", 150))))
+            print(f"[{r + 1}/{repeats}] {'sample-factory':>12}: {ref_runs[-1]['steps_per_s']:7.1f} agent steps/s", flush=True)
         for name in configs:  # interleaved, so slow drifts in the machine's load hit every config
             row = bench_one_process(name, scale, updates, overrides)
             runs[name].append(row)
             print(f"[{r + 1}/{repeats}] {name:>12}: {row['steps_per_s']:7.1f} agent steps/s  " +
                   "  ".join(f"{p} {row[f'share_{p}']:.0%}" for p in PARTS), flush=True)
     rows = [_median_row(runs[name]) for name in configs]
-    (out / "bench_pretrain.json").write_text(json.dumps(rows, indent=1))
+    summary: dict = {"rows": rows}
+    if reference:
+        import statistics
+
+        sf = statistics.median(r["steps_per_s"] for r in ref_runs)
+        ours = next(r for r in rows if r["config"] == "ppo_sf")["steps_per_s"]
+        summary["reference"] = {"name": "sample-factory 2.1.1 (doom_basic APPO, 2 workers x 8 envs, cpu)",
+                                "steps_per_s": sf, "steps_per_s_runs": [r["steps_per_s"] for r in ref_runs],
+                                "ppo_sf_over_reference": round(ours / sf, 3)}
+        print(f"ppo_sf / Sample Factory 2.1.1: {ours / sf:.2f}x (medians {ours:.1f} vs {sf:.1f} agent steps/s; "
+              "Sample Factory rounds " + ", ".join(f"{r['steps_per_s']:.0f}" for r in ref_runs) + ")")
+    (out / "bench_pretrain.json").write_text(json.dumps(summary if reference else rows, indent=1))
     lines = ["| config | envs | backbone | steps/s | env | act | reward | update | collect | other |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
