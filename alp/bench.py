@@ -34,11 +34,11 @@ def _raw_game(start, resolution: str, labels: bool = True):
     import vizdoom
 
     from alp.envs.scenes import resolve_scene
-    from alp.envs.vizdoom_game import make_game
+    from alp.envs.vizdoom_game import make_game, new_episode
 
     x, y, h = start
     g = make_game(resolve_scene("freedoom2:MAP01"), resolution, depth=labels, labels=labels, info=False, seed=0)
-    g.new_episode()
+    new_episode(g)  # god mode and frozen monsters, as DoomEnv (protocol v2 maps have zombies and imps)
     g.make_action([0, 0], 8)
     g.send_game_command(f"warp {int(round(x))} {int(round(y))}")
     g.make_action([0, (g.get_game_variable(vizdoom.GameVariable.ANGLE) - h + 180) % 360 - 180], 1)

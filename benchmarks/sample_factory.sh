@@ -29,7 +29,11 @@ build() {
     echo "sample_factory.sh: building $VENV with $py" >&2
     rm -rf "$VENV"
     "$py" -m venv "$VENV"
-    local pip="$VENV/bin/python -m pip install -q --disable-pip-version-check"
+    mkdir -p "$VENV"
+    # Every install is constrained to Sample Factory's numpy and gymnasium (the newest
+    # opencv otherwise pulls numpy 2, which Sample Factory 2.1.1 does not support).
+    printf 'numpy==1.26.4\ngymnasium==0.29.1\nopencv-python-headless<4.11\n' >"$VENV/constraints.txt"
+    local pip="$VENV/bin/python -m pip install -q --disable-pip-version-check -c $VENV/constraints.txt"
     $pip "numpy==1.26.4" "gymnasium==0.29.1" "vizdoom==1.3.2"
     if [ "${SF_OWN_TORCH:-0}" = 1 ]; then
         $pip "sample-factory==2.1.1"
@@ -54,7 +58,8 @@ build() {
     "$VENV/bin/python" -c 'import sample_factory, sf_examples.vizdoom.train_vizdoom, vizdoom, torch, numpy; print("sample_factory.sh: venv ok, numpy", numpy.__version__, "torch", torch.__version__)' >&2
 }
 
-if ! "$VENV/bin/python" -c 'import sample_factory, sf_examples.vizdoom.train_vizdoom, vizdoom' 2>/dev/null; then
+if ! "$VENV/bin/python" -c 'import sample_factory, sf_examples.vizdoom.train_vizdoom, vizdoom, numpy, sys
+sys.exit(0 if numpy.__version__.startswith("1.") else 1)' 2>/dev/null; then
     build
 fi
 [ "${1:-}" = "--build-only" ] && exit 0

@@ -172,3 +172,61 @@ def test_encode_rgb_equals_backbone_forward():
     x = torch.randint(0, 255, (3, 24, 32, 3), dtype=torch.uint8)
     with torch.no_grad():
         assert torch.allclose(encode_rgb(bb, x), bb(x.permute(0, 3, 1, 2)), atol=1e-4)
+
+
+# ---- issue 10: the faster update computes the same function as the legacy one ------------
+
+def test_idm_per_frame_projection_equals_per_window():
+    from alp.rl.intrinsic import IDMLoss
+    torch.manual_seed(0)
+    idm = IDMLoss(features_dim=16, k=4, proj_hidden=8, proj_dim=8, pred_hidden=8)
+    batch = {"dones": torch.zeros(9, 3), "actions": torch.randint(0, 3, (9, 3)),
+             "obs": torch.zeros(10, 3, 1, 1, 3, dtype=torch.uint8)}
+    batch["dones"][4, 1] = 1  # an episode end: windows of env 1 must not cross it
+    feats = torch.randn(10, 3, 16, requires_grad=True)
+    outs = []
+    for per_frame in (True, False):
+        idm.project_frames = per_frame
+        out = idm(batch, feats)
+        (g,) = torch.autograd.grad(out["loss"], feats)
+        outs.append((out["loss"].detach(), out["windows"], g))
+    (l1, w1, g1), (l2, w2, g2) = outs
+    assert w1 == w2 == 6 * 3 - 4  # 6 starts per env; those at t = 1..4 of env 1 cross its end at step 4
+    assert torch.allclose(l1, l2, atol=1e-6) and torch.allclose(g1, g2, atol=1e-6)
+
+
+def _storage(cfg, T=12, N=4, seed=3):
+    from alp.rl.storage import RolloutStorage
+    g = torch.Generator().manual_seed(seed)
+    s = RolloutStorage(T, N, (32, 40, 3), cfg["model"]["hidden_size"], 8, state_layers=2)
+    s.obs.copy_(torch.randint(0, 255, s.obs.shape, dtype=torch.uint8, generator=g))
+    s.actions.copy_(torch.randint(0, 3, s.actions.shape, generator=g))
+    s.prev_actions.copy_(torch.randint(0, 4, s.prev_actions.shape, generator=g))
+    s.masks.fill_(1.0)
+    s.log_probs.fill_(-1.1)
+    s.values.copy_(torch.randn(s.values.shape, generator=g))
+    s.dones[5, 2] = 1.0
+    s.masks[6, 2] = 0.0
+    return s, torch.randn(T, N, generator=g), torch.randn(T, N, generator=g)
+
+
+def test_fast_update_matches_legacy_update():
+    """``speed.legacy_update=false`` (inputs prepared once, IDM projection per frame, fused
+    Adam) moves the weights as the legacy path does, up to float rounding."""
+    from alp.rl.ppo import PPO
+    cfg = load_config("rnd_alp", "smoke")
+    s, adv, ret = _storage(cfg)
+    params = {}
+    for legacy in (True, False):
+        torch.manual_seed(0)
+        nets = build_networks(cfg)
+        nets.aux_losses["idm"].project_frames = not legacy
+        before = [p.detach().clone() for p in nets.actor_critic.parameters()]
+        ppo = PPO.from_config(cfg["ppo"], nets.actor_critic, nets.aux_losses, {"idm": 1.0}, legacy_update=legacy)
+        m = ppo.update(s, adv, ret, clip=0.1, generator=torch.Generator().manual_seed(0))
+        params[legacy] = ([p.detach() for p in nets.actor_critic.parameters()], m)
+    (new, m_new), (old, m_old) = params[False], params[True]
+    moved = sum(((a - b) ** 2).sum() for a, b in zip(old, before)).sqrt()
+    diff = sum(((a - b) ** 2).sum() for a, b in zip(old, new)).sqrt()
+    assert moved > 1e-3 and diff < 1e-3 * moved
+    assert abs(m_new["idm/loss"] - m_old["idm/loss"]) < 1e-5 and m_new["idm/windows"] == m_old["idm/windows"]
