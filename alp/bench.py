@@ -132,7 +132,54 @@ def _vec_steps(seconds: float, resolution: str, seed: int, workers: int) -> floa
     return n / dt
 
 
+def _vec_interleaved(steps: int, resolution: str, seed: int, workers: int) -> tuple[float, float]:
+    """A DoomVectorEnv with ``workers`` workers and an in-process DoomEnv stepped
+    alternately (one vector step, then one env step), so both see the same machine load at
+    every instant; returns (vector env steps/s counting every worker's step, DoomEnv steps/s).
+    The vector workers are idle while the in-process env steps, and the other way round."""
+    from alp.envs import make_vector_env
+    from alp.envs.doom_env import DoomEnv
+
+    cfg = {"scenes": "freedoom2:MAP01", "resolution": resolution, "max_steps": 10**9}
+    venv = make_vector_env(cfg, workers, seed=seed)
+    env = DoomEnv(scenes="freedoom2:MAP01", resolution=resolution, max_steps=10**9, seed=seed)
+    try:
+        venv.reset()
+        env.reset()
+        rng = np.random.default_rng(seed)
+        acts = rng.integers(0, 3, (steps + 20, workers))
+        for a in acts[:20]:  # warm-up
+            venv.step(a)
+            env.step(int(a[0]))
+        t_vec = t_env = 0.0
+        clock = time.perf_counter
+        for a in acts[20:]:
+            t0 = clock()
+            venv.step(a)
+            t1 = clock()
+            env.step(int(a[0]))
+            t2 = clock()
+            t_vec += t1 - t0
+            t_env += t2 - t1
+    finally:
+        venv.close()
+        env.close()
+    return steps * workers / t_vec, steps / t_env
+
+
+def _print_vec_interleaved(args, w: int) -> None:
+    pairs = [_vec_interleaved(args.steps // 2, args.resolution, r, w) for r in range(args.repeats)]
+    rs = [v / e for v, e in pairs]
+    print(f"DoomVectorEnv x{w} / DoomEnv, stepped alternately: median {statistics.median(rs):.2f} "
+          f"(rounds {', '.join(f'{x:.2f}' for x in rs)}; vector {statistics.median(v for v, _ in pairs):.0f}, "
+          f"DoomEnv {statistics.median(e for _, e in pairs):.0f} steps/s)", flush=True)
+
+
 def bench_env(args) -> int:
+    if getattr(args, "only_vector", False):
+        for w in args.workers:
+            _print_vec_interleaved(args, w)
+        return 0
     paths = [_trajectory(args.steps, args.resolution, r) for r in range(args.repeats)]
     cases = {"raw vizdoom loop": lambda r: _raw_vizdoom_steps(paths[r], args.resolution),
              "DoomEnv (1 process)": lambda r: _env_steps(paths[r], args.resolution),
@@ -157,6 +204,8 @@ def bench_env(args) -> int:
     print(f"{'case':<24}{'steps/s':>10}{'vs raw':>9}{'vs 1 env':>10}   rounds")
     for k, v in med.items():
         print(f"{k:<24}{v:>10.0f}{v / raw:>9.2f}{v / single:>10.2f}   {', '.join(f'{x:.0f}' for x in results[k])}")
+    for w in args.workers:  # the vector env against one in-process env, stepped alternately
+        _print_vec_interleaved(args, w)
     ratios = [e / r for e, r in zip(inter["env"], inter["raw"])]
     print(f"interleaved step by step on the same path: raw {statistics.median(inter['raw']):.0f}, DoomEnv "
           f"{statistics.median(inter['env']):.0f} steps/s; DoomEnv/raw median {statistics.median(ratios):.2f} "
@@ -196,6 +245,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--repeats", type=int, default=3)
     e.add_argument("--resolution", default="160x120")
     e.add_argument("--workers", type=int, nargs="+", default=[1, 2, 4])
+    e.add_argument("--only-vector", action="store_true",
+                   help="only the vector env against DoomEnv, stepped alternately (the fair ratio on a loaded machine)")
     e.set_defaults(func=bench_env)
     from alp.rl.bench import add_bench_args, bench_pretrain
 
