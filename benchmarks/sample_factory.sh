@@ -82,7 +82,7 @@ pkill -KILL -g "$PID" 2>/dev/null || true   # the group started above, by its id
 import re, statistics, sys
 text = open(sys.argv[1], errors="replace").read()
 # "Fps is (10 sec: 2457.6, 60 sec: 2400.3, 300 sec: 2400.3). Total num frames: N. Throughput: 0: 614.4. ..."
-rows = [(float(t), float(f)) for f, t in re.findall(r"Total num frames: (\d+)\. Throughput: 0: ([\d.]+)", text)]
+rows = [(float(t), float(f)) for f, t in re.findall(r"Total num frames: (\d+)\. Throughput: 0: (\d+(?:\.\d+)?)", text)]
 if not rows:
     sys.exit("sample_factory.sh: no Throughput line in " + sys.argv[1] + "\n" + text[-2000:])
 reports = rows[6:] if len(rows) > 8 else rows[len(rows) // 2:]  # reports come every 5 s: skip the first ~30 s

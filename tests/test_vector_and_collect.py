@@ -156,3 +156,26 @@ def test_stepping_env_slices_in_turn_equals_full_steps():
     finally:
         full.close()
         halves.close()
+
+
+def test_vector_labels_are_read_lazily_and_match_the_single_env(env_factory):
+    """Labels are decoded by the worker only when read (as in DoomEnv), equal the
+    in-process env's, and reading them after those envs stepped again is refused."""
+    venv = make_vector_env({"scenes": "train"}, num_envs=1, seed=21)
+    try:
+        venv.reset()
+        env = env_factory(scenes="train")
+        env.reset(seed=21)
+        for a in [0, 1, 0]:
+            _, _, _, _, info = venv.step([a])
+            _, _, _, _, i1 = env.step(a)
+        np.testing.assert_array_equal(info["depth"][0], i1["depth"])
+        np.testing.assert_array_equal(info["instances"][0], i1["instances"])
+        assert [o["bbox"] for o in info["objects"][0]] == [list(o["bbox"]) for o in i1["objects"]]
+        _, _, _, _, later = venv.step([0])
+        stale = venv.step([0])[4]  # `later` now describes an older step
+        with pytest.raises(RuntimeError, match="before those envs step again"):
+            later["depth"]
+        assert stale["depth"].shape == (1, 120, 160)
+    finally:
+        venv.close()
