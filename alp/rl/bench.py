@@ -24,7 +24,68 @@ def add_bench_args(p) -> None:
     p.add_argument("--updates", type=int, default=4, help="updates per config (the first is a warm-up)")
     p.add_argument("--scale", default="cpu", choices=["smoke", "cpu", "paper"])
     p.add_argument("--out", default="runs/bench/pretrain", help="where the table and figure go")
+    p.add_argument("--reference", choices=["sample-factory"], default=None,
+                   help="also run Sample Factory 2.1.1's ViZDoom APPO (benchmarks/sample_factory.sh, its own venv) "
+                        "in every round, interleaved with the configs (ppo_sf added if missing), and print the ratio")
+    p.add_argument("--reference-seconds", type=int, default=150, help="wall time of each Sample Factory run")
     p.add_argument("overrides", nargs="*", metavar="key=value")
+
+
+def split_variant(label: str) -> tuple[str, list[str], dict[str, str]]:
+    """``NAME:key=value,KEY=value`` -> (config name, config overrides, environment variables).
+
+    Keys in capitals are environment variables of the process that runs the config (for
+    example ``OMP_WAIT_POLICY=default``, which is read when torch loads); the others are
+    config overrides."""
+    name, _, variant = label.partition(":")
+    overrides, env = [], {}
+    for kv in (kv for kv in variant.split(",") if kv):
+        key, sep, val = kv.partition("=")
+        if not sep:
+            from alp.errors import UserError
+            raise UserError(f"config variant {label!r}: {kv!r} is not key=value")
+        if key.isupper():
+            env[key] = val
+        else:
+            overrides.append(kv)
+    return name, overrides, env
+
+
+def bench_one_process(label: str, scale: str, updates: int, overrides=()) -> dict:
+    """``bench_one`` in a fresh Python process, with the variant's environment variables set
+    (each measurement starts from the same state: no allocator, thread pool or OpenMP
+    setting left over from the configs run before it)."""
+    import os
+    import subprocess
+    import sys
+
+    _, _, env = split_variant(label)
+    args = json.dumps({"label": label, "scale": scale, "updates": updates, "overrides": list(overrides)})
+    proc = subprocess.run([sys.executable, "-m", "alp.rl.bench", args], env={**os.environ, **env},
+                          capture_output=True, text=True)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("BENCH_ROW ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"alp bench pretrain: {label} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+    return json.loads(lines[-1][len("BENCH_ROW "):])
+
+
+def sample_factory_steps(seconds: int) -> dict:
+    """One run of ``benchmarks/sample_factory.sh``: Sample Factory's agent steps/s."""
+    import os
+    import subprocess
+    import sys
+
+    from alp.errors import UserError
+
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "sample_factory.sh"
+    if not script.exists():
+        raise UserError(f"--reference sample-factory needs {script} (a source checkout of alp)")
+    proc = subprocess.run(["bash", str(script), str(seconds)], env={**os.environ, "ALP_PYTHON": sys.executable},
+                          capture_output=True, text=True)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("SF_AGENT_STEPS_PER_S ")]
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"{script.name} failed (exit {proc.returncode}):\n{proc.stdout[-1500:]}\n{proc.stderr[-1500:]}")
+    return {"config": "sample-factory 2.1.1", "steps_per_s": float(lines[-1].split()[1]), "seconds": seconds}
 
 
 def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
@@ -32,8 +93,7 @@ def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
     from alp.rl.trainer import Pretrainer
 
     label = name
-    name, _, variant = name.partition(":")
-    extra = [kv for kv in variant.split(",") if kv]
+    name, extra, _ = split_variant(label)
     cfg = load_config(name, scale, ["log.progress=false", "collect.enabled=false", "log.checkpoint_every=0",
                                     "log.map_every=0", *overrides, *extra])
     with tempfile.TemporaryDirectory() as d:
@@ -65,15 +125,38 @@ def bench_pretrain(args) -> int:
     overrides = getattr(args, "overrides", None) or []
     out.mkdir(parents=True, exist_ok=True)
     repeats = max(1, int(getattr(args, "repeats", None) or 1))
+    reference = getattr(args, "reference", None)
+    if reference and "ppo_sf" not in configs:
+        configs = [*configs, "ppo_sf"]
+    ref_runs: list[dict] = []
+    from alp.config import load_config
+
+    for label in configs:  # bad names or keys: one clear error before anything runs
+        name, extra, _ = split_variant(label)
+        load_config(name, scale, [*overrides, *extra])
     runs: dict[str, list[dict]] = {name: [] for name in configs}
     for r in range(repeats):
+        if reference:
+            ref_runs.append(sample_factory_steps(int(getattr(args, "reference_seconds", 150))))
+            print(f"[{r + 1}/{repeats}] {'sample-factory':>12}: {ref_runs[-1]['steps_per_s']:7.1f} agent steps/s", flush=True)
         for name in configs:  # interleaved, so slow drifts in the machine's load hit every config
-            row = bench_one(name, scale, updates, overrides)
+            row = bench_one_process(name, scale, updates, overrides)
             runs[name].append(row)
             print(f"[{r + 1}/{repeats}] {name:>12}: {row['steps_per_s']:7.1f} agent steps/s  " +
                   "  ".join(f"{p} {row[f'share_{p}']:.0%}" for p in PARTS), flush=True)
     rows = [_median_row(runs[name]) for name in configs]
-    (out / "bench_pretrain.json").write_text(json.dumps(rows, indent=1))
+    summary: dict = {"rows": rows}
+    if reference:
+        import statistics
+
+        sf = statistics.median(r["steps_per_s"] for r in ref_runs)
+        ours = next(r for r in rows if r["config"] == "ppo_sf")["steps_per_s"]
+        summary["reference"] = {"name": "sample-factory 2.1.1 (doom_basic APPO, 2 workers x 8 envs, cpu)",
+                                "steps_per_s": sf, "steps_per_s_runs": [r["steps_per_s"] for r in ref_runs],
+                                "ppo_sf_over_reference": round(ours / sf, 3)}
+        print(f"ppo_sf / Sample Factory 2.1.1: {ours / sf:.2f}x (medians {ours:.1f} vs {sf:.1f} agent steps/s; "
+              "Sample Factory rounds " + ", ".join(f"{r['steps_per_s']:.0f}" for r in ref_runs) + ")")
+    (out / "bench_pretrain.json").write_text(json.dumps(summary if reference else rows, indent=1))
     lines = ["| config | envs | backbone | steps/s | env | act | reward | update | collect | other |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -278,3 +361,10 @@ def plot_learning(run_dir: str | Path, out_png: str | Path, smooth: int = 5,
     fig.tight_layout()
     fig.savefig(out_png, dpi=100)
     plt.close(fig)
+
+
+if __name__ == "__main__":  # one measurement in a fresh process: ``bench_one_process``
+    import sys
+
+    _a = json.loads(sys.argv[1])
+    print("BENCH_ROW " + json.dumps(bench_one(_a["label"], _a["scale"], _a["updates"], _a["overrides"])), flush=True)
