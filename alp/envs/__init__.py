@@ -4,8 +4,19 @@ ViZDoom is the embedded default. Another backend (Habitat, when installed) only 
 to provide a gymnasium env with the same observation (``{"rgb"}``), actions and
 ``info`` keys (``pose``, ``scene``, ``depth``, ``instances``, ``objects``).
 """
-from alp.envs.doom_env import ACTION_NAMES, DoomEnv, make_env  # noqa: F401
 from alp.envs.scenes import SPLITS, resolve_scene, resolve_scenes  # noqa: F401
+
+# ``DoomEnv`` and friends are imported on first use, so that ``alp.envs.categories`` (which
+# Stage 2 needs) imports without ViZDoom installed.
+_LAZY = {"ACTION_NAMES": "alp.envs.doom_env", "DoomEnv": "alp.envs.doom_env", "make_env": "alp.envs.doom_env"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'alp.envs' has no attribute {name!r}")
 
 ENV_ID = "alp/Doom-v0"  # gymnasium.make(ENV_ID, scenes=..., render_mode="rgb_array", ...)
 

@@ -1,0 +1,20 @@
+"""Stage 2 needs no simulator: its modules import with ViZDoom unimportable."""
+import subprocess
+import sys
+
+STAGE2 = ("alp.data.coco", "alp.downstream.detection", "alp.downstream.depth", "alp.eval.show")
+
+
+def test_stage2_modules_import_without_vizdoom():
+    code = ("import sys, importlib; sys.modules['vizdoom'] = None\n"
+            f"for m in {STAGE2!r}: importlib.import_module(m)\n"
+            "assert 'alp.envs.doom_env' not in sys.modules\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+
+
+def test_the_control_fails_without_vizdoom():
+    """The blocking works: the simulator backend itself does not import."""
+    code = "import sys; sys.modules['vizdoom'] = None\nimport alp.envs.doom_env\n"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "vizdoom" in r.stderr
