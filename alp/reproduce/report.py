@@ -245,10 +245,11 @@ def methods_section(res: Results) -> list[str]:
         lines.append(f"| {m['label']} | {ms(pol)} | {ms(tr)} | {ms([d['images'] for d in ds], '.0f')} | "
                      f"{ms([d['objects_per_image'] for d in ds if d['objects_per_image'] is not None], '.2f')} | "
                      f"{ms([d['images_with_objects'] for d in ds], '.0f')} |")
-        for node, file, what in ((m["policy"][0], "policy.png", "trajectories on test episodes"),
-                                 (m["pretrain"][0], "learning.png", "learning curves"),
-                                 (m["pretrain"][0], "trajectories_training.png", "latest training episodes")):
-            f = res.figure(node, file)
+        # Methods trained on another run's frames (SimCLR, CPC) have no policy node.
+        for nodes, file, what in ((m["policy"], "policy.png", "trajectories on test episodes"),
+                                  (m["pretrain"], "learning.png", "learning curves"),
+                                  (m["pretrain"], "trajectories_training.png", "latest training episodes")):
+            f = res.figure(nodes[0], file) if nodes else None
             if f:
                 figs.append(f"![{m['label']}: {what}]({f})")
     lines += ["", "### Trajectory maps and learning curves (seed 0)", ""]
