@@ -6,6 +6,13 @@ from pathlib import Path
 
 import alp
 
+# What each kind of `alp reproduce` node computes, as a number: bump a kind's version in the
+# same commit as any change that alters its results (numbers, datasets, models). A refactor
+# that keeps results identical (seeded smoke runs give the same losses and tensors) keeps
+# the number, so finished grid nodes stay valid across sessions while the code is reshaped.
+# The source hash of the packages a node runs is still recorded with its result.
+RESULT_VERSIONS = {"eval": 1, "pretrain": 1, "policy": 1, "finetune": 1, "evaluate": 1}
+
 
 def code_version() -> dict:
     """``{"alp": version, "git_commit": sha or None, "git_dirty": bool or None}``.

@@ -80,6 +80,25 @@ def test_plan_statuses_shared_nodes_and_keys(tmp_path):
     assert changed == {n for n in p.nodes if "rnd@" in n or n.endswith("/rnd/s0") or n.endswith("/rnd/s1")}
 
 
+def test_result_version_not_source_decides_the_keys(tmp_path, monkeypatch):
+    """Bumping a kind's declared result version redoes that kind and what depends on it; a
+    source edit alone (a refactor) keeps every key, and is only recorded in the node's spec."""
+    from alp import provenance
+    from alp.reproduce import graph
+
+    p = Planner("smoke", 1, tmp_path).plan(["T3"])
+    monkeypatch.setitem(provenance.RESULT_VERSIONS, "finetune", provenance.RESULT_VERSIONS["finetune"] + 1)
+    q = Planner("smoke", 1, tmp_path).plan(["T3"])
+    changed = {n for n in p.nodes if p.nodes[n].key != q.nodes[n].key}
+    assert changed == {n for n in p.nodes if n.startswith(("finetune/", "evaluate/"))}
+    monkeypatch.undo()
+    monkeypatch.setattr(graph, "source_hash", lambda kind: "edited")
+    r = Planner("smoke", 1, tmp_path).plan(["T3"])
+    assert all(r.nodes[n].key == p.nodes[n].key for n in p.nodes)
+    assert {v.spec["source"] for v in r.nodes.values()} == {"edited"}
+    assert all(len(v.spec["source"]) == 16 for v in p.nodes.values())
+
+
 def test_bad_overrides_and_weights_are_one_line_errors(tmp_path):
     with pytest.raises(UserError, match="unknown target 'detcet'"):
         parse_overrides(["detcet.train.lr=1"])

@@ -9,9 +9,13 @@ Node kinds and what each runs (every one is an ``alp`` command a user could type
     evaluate/TASK/REPR@DATA/sS/SPLIT   alp evaluate, show-predictions          (finetune, eval/SPLIT)
 
 A node's key hashes its resolved config (paths of inputs left out), its inputs' keys, and the
-code version that matters to it (a hash of the source files of the packages it runs, and the
-versions of torch and vizdoom). Same key: same result, so the cache serves it; a changed
-config, input or source file gives a new key and the node (and everything below it) reruns.
+code version that matters to it: the declared result version of its kind
+(``alp.provenance.RESULT_VERSIONS``, bumped with any change that alters results) and the
+versions of torch and vizdoom. Same key: same result, so the cache serves it; a changed
+config, input or result version gives a new key and the node (and everything below it)
+reruns. The source hash of the packages it runs is recorded beside the key (``spec.source``),
+so the report can say which results older source produced; it is not in the key, because
+a refactor that keeps results must not throw away hours of finished nodes.
 """
 from __future__ import annotations
 
@@ -27,7 +31,7 @@ from alp.errors import UserError
 from alp.reproduce import tables as T
 
 PACKAGE = Path(__file__).resolve().parent.parent
-# Source that each kind of node runs; a change to any of these files redoes the node.
+# Source that each kind of node runs: hashed into its record (provenance), not into its key.
 CODE = {
     "eval": ("envs", "data", "config.py"),
     "pretrain": ("envs", "data", "models", "rl", "eval/maps.py", "config.py"),
@@ -52,11 +56,18 @@ def _hash_sources(parts: tuple[str, ...]) -> str:
 
 
 def code_version(kind: str) -> dict:
-    """What decides a node's code: its packages' source hash and the libraries' versions."""
+    """What decides a node's code: its kind's declared result version and the libraries' versions."""
     import torch
     import vizdoom
 
-    return {"source": _hash_sources(CODE[kind]), "torch": torch.__version__, "vizdoom": vizdoom.__version__}
+    from alp.provenance import RESULT_VERSIONS
+
+    return {"result_version": RESULT_VERSIONS[kind], "torch": torch.__version__, "vizdoom": vizdoom.__version__}
+
+
+def source_hash(kind: str) -> str:
+    """A hash of the source files a node of ``kind`` runs (recorded, not keyed)."""
+    return _hash_sources(CODE[kind])
 
 
 @functools.lru_cache(maxsize=None)
@@ -168,6 +179,7 @@ class Planner:
                 load_config(T.METHODS[target].config, self.scale, items)
 
     def _add(self, node: Node) -> Node:
+        node.spec.setdefault("source", source_hash(node.kind))
         self.nodes.setdefault(node.name, node)
         return self.nodes[node.name]
 

@@ -174,6 +174,13 @@ RUNNERS = {"eval": _run_eval, "pretrain": _run_pretrain, "policy": _run_policy, 
            "evaluate": _run_evaluate}
 
 
+def _cpu_seconds() -> float:
+    import resource
+
+    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                 resource.getrusage(resource.RUSAGE_CHILDREN)))
+
+
 def run_node(cache: Path, node_dir: str) -> dict:
     """Run (or finish) the node in ``cache/node_dir``; returns its result record."""
     from filelock import FileLock  # a torch dependency: always installed
@@ -185,12 +192,15 @@ def run_node(cache: Path, node_dir: str) -> dict:
         if done is not None:
             return done
         started = _dt.datetime.now(_dt.timezone.utc)
-        t0 = time.time()
+        t0, c0 = time.time(), _cpu_seconds()
         summary = RUNNERS[node["kind"]](d, node["spec"])
         files = summary.pop("files", [])
         # Pictures of seed 0 only go to the results dir (the report shows those); the rest stay in the cache.
         res = {"name": node["name"], "kind": node["kind"], "key": node["key"], "summary": summary,
                "files": files if node["spec"].get("keep_files", True) else [], "seconds": round(time.time() - t0, 1),
+               # CPU time of this process and its reaped children (env workers): what the node costs
+               # on an idle machine of the same kind, whatever else shared the cores meanwhile.
+               "cpu_seconds": round(_cpu_seconds() - c0, 1),
                "started": started.isoformat(timespec="seconds"),
                "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "machine": machine()}
         write_json(res, d / RESULT)

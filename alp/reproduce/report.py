@@ -277,17 +277,30 @@ def predictions_section(res: Results) -> list[str]:
 
 def timing_section(res: Results) -> list[str]:
     kinds: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}
     machines = {}
     for r in res.nodes.values():
         kinds.setdefault(r["kind"], []).append(r["seconds"])
+        if r.get("cpu_seconds") is not None:  # results before this field existed have none
+            cpu.setdefault(r["kind"], []).append(r["cpu_seconds"])
         mc = r.get("machine", {})
         machines[(mc.get("host"), mc.get("cpu"), mc.get("cores"), mc.get("gpu"))] = True
-    lines = [TIMING_HEADING, "", "| part | nodes | total (s) | mean per node (s) |", "|---|---|---|---|"]
+    lines = [TIMING_HEADING, "", "| part | nodes | wall total (s) | mean wall per node (s) | CPU total (s) |",
+             "|---|---|---|---|---|"]
     for k in ("eval", "pretrain", "policy", "finetune", "evaluate"):
         if k in kinds:
-            v = kinds[k]
-            lines.append(f"| {k} | {len(v)} | {sum(v):.0f} | {sum(v) / len(v):.1f} |")
-    lines.append(f"| all | {sum(len(v) for v in kinds.values())} | {sum(sum(v) for v in kinds.values()):.0f} | |")
+            v, c = kinds[k], cpu.get(k, [])
+            lines.append(f"| {k} | {len(v)} | {sum(v):.0f} | {sum(v) / len(v):.1f} | "
+                         f"{f'{sum(c):.0f}' if c else '—'} |")
+    lines.append(f"| all | {sum(len(v) for v in kinds.values())} | {sum(sum(v) for v in kinds.values()):.0f} | | "
+                 f"{sum(sum(v) for v in cpu.values()):.0f} |")
+    cores = {c for _, _, c, _ in machines if c}
+    if cpu and len(cores) == 1 and res.plan.get("seeds"):
+        per_seed = sum(sum(v) for v in cpu.values()) / max(len({n.rsplit('/s', 1)[-1].split('/')[0]
+                                                                 for n in res.nodes if '/s' in n}), 1)
+        lines += ["", f"CPU time per seed: {per_seed / 60:.0f} min, i.e. at least {per_seed / 60 / min(cores):.0f} "
+                      f"min of wall time with all {min(cores)} cores busy (wall times above include waiting for "
+                      "cores shared with other jobs)."]
     lines += ["", "Machines: " + "; ".join(f"{h} ({cpu}, {c} cores{', ' + g if g else ''})"
                                             for h, cpu, c, g in machines) if machines else "Machines: —"]
     if res.run:
