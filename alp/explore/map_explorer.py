@@ -272,7 +272,9 @@ class FrontierExplorer:
 
 def render_occupancy(omap: OccupancyMap, scene: str, path_xy: np.ndarray, out_png, title: str | None = None):
     """Two panels: the explorer's occupancy map (free light, occupied black, unknown grey)
-    and the scene's true map (``alp.eval.maps.draw_map``), both with the path, same extent."""
+    and the scene's true map (``alp.eval.maps.draw_map``), both with the path, same extent:
+    the explored part (known cells and the path) with a margin, at least 1,024 map units
+    across, since one episode sees a small part of a Doom level."""
     from matplotlib.figure import Figure
 
     from alp.envs.geometry import load_geometry
@@ -284,6 +286,10 @@ def render_occupancy(omap: OccupancyMap, scene: str, path_xy: np.ndarray, out_pn
     h, w = omap.grid.shape
     x0, y0 = omap.origin
     path_xy = np.asarray(path_xy).reshape(-1, 2)
+    known = np.argwhere(omap.grid != 0)  # [K, 2] (row, col) of free or occupied cells
+    pts = np.concatenate([path_xy, known[:, ::-1] * omap.cell + (x0, y0)]) if len(known) else path_xy
+    lo, hi = (pts.min(0), pts.max(0)) if len(pts) else (np.array(geo.bounds[:2]), np.array(geo.bounds[2:]))
+    centre, half = (lo + hi) / 2, max(float((hi - lo).max()) * 0.6, 512.0)
     for k in range(2):
         ax = fig.add_subplot(1, 2, k + 1)
         if k == 0:
@@ -296,9 +302,8 @@ def render_occupancy(omap: OccupancyMap, scene: str, path_xy: np.ndarray, out_pn
             ax.set_title(f"true map: {scene}", fontsize=9)
         ax.plot(path_xy[:, 0], path_xy[:, 1], "-", color="tab:red", lw=1.0)
         ax.scatter(path_xy[:1, 0], path_xy[:1, 1], color="tab:red", s=16, zorder=5)
-        bx0, by0, bx1, by1 = geo.bounds
-        ax.set_xlim(bx0 - 32, bx1 + 32)
-        ax.set_ylim(by0 - 32, by1 + 32)
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
         ax.set_xticks([])
         ax.set_yticks([])
     if title:
