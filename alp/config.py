@@ -6,6 +6,15 @@ entries are overlaid on the rest: a scale is only a set of values over the same 
 Overrides use dotted keys (``env.resolution=256x192``) and YAML values. Every key,
 in a scale or an override, must already exist in the base config: an unknown key
 is an error that lists the valid keys at that level, so a typo never runs silently.
+
+``base: other`` inherits another config. Precedence, lowest first: parent base < parent
+scale < child base < child scale < overrides (see ``_resolve``).
+
+The resolved config is then checked against its typed schema (``alp.config_schema``,
+pydantic models): every key's type, range or choices, and the rules between keys
+(``idm.k < ppo.num_steps``, ``env_groups`` divides ``num_envs``, ...). A bad value fails at
+load in one line: ``ppo.lr='abc'; valid: a number >= 0 (default 0.00025)``. What
+``load_config`` returns stays a plain dict, so it saves as plain YAML and loads back the same.
 """
 from __future__ import annotations
 
@@ -41,27 +50,44 @@ def _read_yaml(path: Path) -> dict:
     return data
 
 
-def _load_raw(name_or_path: str) -> dict:
+def _config_path(name_or_path: str, relative_to: Path | None = None) -> Path:
     path = Path(name_or_path)
     if not path.suffix:
-        path = CONFIG_DIR / f"{name_or_path}.yaml"
+        return CONFIG_DIR / f"{name_or_path}.yaml"
+    if relative_to is not None and not path.is_absolute() and (relative_to / path).exists():
+        return relative_to / path  # `base: other.yaml` beside the child
+    return path
+
+
+def _resolve(name_or_path: str, scale: str | None, relative_to: Path | None = None,
+             chain: tuple[Path, ...] = ()) -> dict:
+    """One config with its ancestors, at ``scale``, lowest precedence first:
+    parent base < parent scale < child base < child scale.
+
+    So a child's own top-level value beats its parent's scale value (``ppo_sf``'s encoder
+    holds at every scale), and a child's scale block beats both. A scale says how big the
+    budget is; a child says what the method is: where they disagree, the child knows better.
+    """
+    path = _config_path(name_or_path, relative_to)
     if not path.exists():
         raise ConfigError(
             f"unknown config {name_or_path!r}; valid: {', '.join(available_configs())} or a path to a .yaml file")
+    if path.resolve() in chain:
+        raise ConfigError(f"config {path} inherits itself (base: chain {' -> '.join(p.stem for p in chain)})")
     data = _read_yaml(path)
-    # `base: other` inherits another config, so method configs stay small.
     base = data.pop("base", None)
+    scales = data.pop("scales", None) or {}
+    if not isinstance(scales, dict) or set(scales) - set(SCALES):
+        bad = sorted(set(scales) - set(SCALES)) if isinstance(scales, dict) else scales
+        raise ConfigError(f"config {path}: scales {bad!r}; valid: a mapping with keys {', '.join(SCALES)}")
     if base is not None:
-        parent = _load_raw(str(base))
-        parent_scales = parent.pop("scales", {})
-        child_scales = data.pop("scales", {})
-        merged = merge(parent, data, path=str(path), strict=False)
-        scales = copy.deepcopy(parent_scales)
-        for s, vals in child_scales.items():
-            scales[s] = merge(scales.get(s, {}), vals, strict=False)
-        if scales:
-            merged["scales"] = scales
-        return merged
+        parent = _resolve(str(base), scale, path.parent, (*chain, path.resolve()))
+        data = merge(parent, data, strict=False)  # a child may add keys (e.g. contrastive:)
+    if scale is not None:
+        try:
+            data = merge(data, scales.get(scale) or {}, path=f"scales.{scale}")
+        except ConfigError as e:
+            raise ConfigError(f"config {path.name}: {e}") from None
     return data
 
 
@@ -104,55 +130,84 @@ def parse_overrides(items: Iterable[str]) -> dict:
     return out
 
 
-def _check_types(base: dict, update: dict, path: str = "") -> None:
-    """Coerce or refuse override values whose type does not fit the base value's.
-
-    Only numbers and booleans are checked (other keys, such as ``ppo.normalize_rewards``,
-    legitimately take several types), and null passes: an int key takes whole numbers (``1e6`` becomes
-    1000000, ``1.5`` is refused), a float key any number, a bool key true or false.
-    Edits ``update`` in place.
-    """
-    for key, val in update.items():
-        where = f"{path}.{key}" if path else key
-        old = base.get(key) if isinstance(base, dict) else None
-        if isinstance(val, dict):
-            if isinstance(old, dict):
-                _check_types(old, val, where)
-            continue
-        if val is None:  # null: "none" where a key allows it (e.g. train.val_max_images); checked at use
-            continue
-        is_num = isinstance(val, (int, float)) and not isinstance(val, bool)
-        if isinstance(old, bool):
-            if not isinstance(val, bool):
-                raise ConfigError(f"{where}={val!r}; valid: true or false")
-        elif isinstance(old, int):
-            if not is_num or not float(val).is_integer():
-                raise ConfigError(f"{where}={val!r}; valid: an integer (default {old})")
-            update[key] = int(val)
-        elif isinstance(old, float):
-            if not is_num:
-                raise ConfigError(f"{where}={val!r}; valid: a number (default {old:g})")
-            update[key] = float(val)
-
-
 def load_config(name_or_path: str, scale: str | None = None, overrides: Iterable[str] = ()) -> dict:
-    """Resolve a config: base values, then the scale's, then the overrides.
+    """Resolve a config: its ancestors' and its own values at ``scale`` (see ``_resolve``),
+    then the overrides; then check every key's type and the rules between keys.
 
-    Returns a plain nested dict with ``name`` and ``scale`` filled in.
+    Returns a plain nested dict (ints, floats, bools, strings, lists) with ``name`` and
+    ``scale`` filled in; raises a one-line ConfigError for any bad key or value.
     """
-    raw = _load_raw(name_or_path)
-    scales = raw.pop("scales", {}) or {}
-    cfg = raw
-    if scale is not None:
-        if scale not in SCALES:
-            raise ConfigError(f"unknown scale {scale!r}; valid: {', '.join(SCALES)}")
-        cfg = merge(cfg, scales.get(scale, {}) or {}, path=f"scales.{scale}")
-    over = parse_overrides(overrides)
-    _check_types(cfg, over)
-    cfg = merge(cfg, over)
+    if scale is not None and scale not in SCALES:
+        raise ConfigError(f"unknown scale {scale!r}; valid: {', '.join(SCALES)}")
+    cfg = _resolve(name_or_path, scale)
+    before = copy.deepcopy(cfg)
+    cfg = merge(cfg, parse_overrides(overrides))
     cfg["name"] = cfg.get("name") or Path(name_or_path).stem
-    cfg["scale"] = scale
-    return cfg
+    cfg["scale"] = scale if scale is not None else cfg.get("scale")  # a saved config.yaml keeps its scale
+    return check_config(cfg, defaults=before)
+
+
+def check_config(cfg: dict, defaults: dict | None = None) -> dict:
+    """``cfg`` checked against its schema (alp.config_schema), as a new plain dict with each
+    value of its key's type (``1e6`` -> 1000000 for an integer key, ``1`` -> 1.0 for a number).
+
+    For a config resolved some other way (e.g. a saved run's config with new overrides).
+    ``defaults``: the config before the overrides, quoted in the message of a bad value.
+    """
+    from pydantic import ValidationError
+
+    from alp.config_schema import schema_for
+
+    schema = schema_for(cfg)
+    if schema is None:
+        raise ConfigError(f"config {cfg.get('name')!r}: cannot tell its kind from its keys ({', '.join(sorted(cfg))}); "
+                          f"valid: one that inherits a shipped config (base: _pretrain, _ssl, collect_eval, detect "
+                          f"or depth)")
+    try:
+        model = schema.model_validate(cfg)
+    except ValidationError as e:
+        raise ConfigError(_one_line(e, schema, defaults or {})) from None
+    return model.model_dump(exclude_unset=True)
+
+
+def _one_line(err, schema, defaults: dict) -> str:
+    """The first problem of a pydantic ValidationError as ``key=value; valid: ...``."""
+    errors = err.errors()
+    e = errors[0]
+    where = ".".join(str(p) for p in e["loc"])
+    more = f" (and {len(errors) - 1} more problem{'s' if len(errors) > 2 else ''})" if len(errors) > 1 else ""
+    kind, ctx = e["type"], e.get("ctx") or {}
+    if kind == "alp_rule":
+        return ctx["rule"] + more
+    if kind == "extra_forbidden":
+        return (f"unknown config key {where!r}; valid keys here: "
+                f"{', '.join(sorted(_fields_at(schema, e['loc'][:-1]))) or '(none)'}{more}")
+    if kind == "missing":
+        return f"config lacks key {where!r} (its schema: alp.config_schema.{schema.__name__}){more}"
+    valid = ctx["valid"] if kind == "alp_value" else e["msg"]
+    default = get(defaults, where, _MISSING) if where else _MISSING
+    hint = f" (default {default!r})" if default is not _MISSING and default != e["input"] else ""
+    return f"{where}={e['input']!r}; valid: {valid}{hint}{more}"
+
+
+_MISSING = object()
+
+
+def _fields_at(schema, loc) -> list[str]:
+    """Field names of the section at ``loc`` in ``schema`` (for the unknown-key message)."""
+    import typing
+
+    model = schema
+    for part in loc:
+        field = model.model_fields.get(part)
+        if field is None:
+            return []
+        ann = field.annotation
+        args = [a for a in typing.get_args(ann) if isinstance(a, type)] or [ann]
+        model = next((a for a in args if isinstance(a, type) and hasattr(a, "model_fields")), None)
+        if model is None:
+            return []
+    return list(model.model_fields)
 
 
 def save_config(cfg: dict, path: str | os.PathLike) -> None:

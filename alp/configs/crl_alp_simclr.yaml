@@ -5,3 +5,6 @@ base: _pretrain
 method: {policy: learned, pg_to_backbone: true, representation: policy}
 idm: {enabled: true, encoder: policy, k: 1}
 reward: {type: crl, encoder: momentum, momentum: 0.95, crl_hidden: 256, crl_out: 128}
+scales:
+  smoke:
+    reward: {crl_hidden: 64, crl_out: 64}  # the smoke scale's small heads, as _pretrain gives the other methods

@@ -13,8 +13,5 @@ idm: {enabled: false}
 reward: {type: none}
 collect: {enabled: false}
 env: {labels: false, obs_size: 128x72}
-model: {backbone: {arch: sf_conv}, hidden_size: 512, core: gru}
-scales:  # the scales set a thin ResNet for the other methods; this config keeps its own encoder
-  smoke: {model: {backbone: {arch: sf_conv}, hidden_size: 512}}
-  cpu: {model: {backbone: {arch: sf_conv}, hidden_size: 512}}
-  paper: {model: {backbone: {arch: sf_conv}, hidden_size: 512}}
+model: {backbone: {arch: sf_conv}, hidden_size: 512, core: gru}  # at every scale: a config's own values
+                                                                  # beat its base's scales
