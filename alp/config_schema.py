@@ -359,7 +359,7 @@ class Pretrain(Section):
             # Minibatches split the envs; an uneven split gives fewer minibatches than asked.
             raise _rule(f"ppo.num_minibatches={self.ppo.num_minibatches}; valid: a divisor of num_envs={n} "
                         "(each minibatch takes whole envs)")
-        if learned and self.idm.enabled and self.idm.k >= self.ppo.num_steps:
+        if self.idm.enabled and self.idm.k >= self.ppo.num_steps:
             # A window needs k+1 frames of one rollout; with fewer, the IDM loss is silently 0.
             raise _rule(f"idm.k={self.idm.k}; valid: < ppo.num_steps={self.ppo.num_steps} when idm.enabled "
                         "(each IDM window is k+1 frames of one rollout)")
@@ -411,6 +411,9 @@ class SSLObjective(Section):
     def _imagenet(self):
         if self.init == "imagenet" and self.objective != "simclr":
             raise _rule("ssl.init=imagenet is for simclr (the paper's SimCLR (FrImgNet)); cpc starts from scratch")
+        if self.init == "imagenet" and not self.init_file:
+            raise _rule("ssl.init=imagenet needs a weights file: pass ssl.init_file=PATH (a torchvision ResNet "
+                        "state dict); no weights are downloaded")
         return self
 
 

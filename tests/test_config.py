@@ -2,7 +2,7 @@
 import pytest
 import yaml
 
-from alp.config import ConfigError, load_config, parse_overrides, save_config
+from alp.config import CONFIG_DIR, SCALES, ConfigError, load_config, parse_overrides, save_config
 
 
 def test_scale_and_overrides_apply_in_order():
@@ -35,3 +35,49 @@ def test_values_are_yaml_typed_and_resolved_config_round_trips(tmp_path):
     cfg = load_config("collect_eval", "cpu")
     save_config(cfg, tmp_path / "config.yaml")
     assert yaml.safe_load((tmp_path / "config.yaml").read_text()) == cfg
+
+
+def _child(tmp_path, text: str, name: str = "child") -> str:
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_child_top_level_value_beats_parent_scale_value(tmp_path):
+    """Precedence: parent base < parent scale < child base < child scale < overrides."""
+    child = _child(tmp_path, "base: _pretrain\nmodel: {hidden_size: 128}\nppo: {epochs: 3}\n"
+                             "scales:\n  cpu: {ppo: {epochs: 2}}\n")
+    # _pretrain's smoke scale sets hidden_size 64 and its cpu scale 256; the child's 128 wins at both
+    for scale in ("smoke", "cpu", "paper", None):
+        assert load_config(child, scale)["model"]["hidden_size"] == 128, scale
+    smoke = load_config(child, "smoke")
+    assert smoke["model"]["backbone"]["width"] == 0.125  # what the child does not set stays the parent scale's
+    assert smoke["ppo"]["epochs"] == 3 and load_config(child, "cpu")["ppo"]["epochs"] == 2  # child scale > child base
+    assert load_config(child, "cpu", ["ppo.epochs=5", "model.hidden_size=32"])["ppo"]["epochs"] == 5
+    assert load_config(child, "cpu", ["model.hidden_size=32"])["model"]["hidden_size"] == 32
+
+
+def test_ppo_sf_keeps_its_encoder_at_every_scale_without_repeating_it():
+    assert "scales" not in yaml.safe_load((CONFIG_DIR / "ppo_sf.yaml").read_text())
+    for scale in ("smoke", "cpu", "paper"):
+        m = load_config("ppo_sf", scale)["model"]
+        assert (m["backbone"]["arch"], m["hidden_size"], m["core"]) == ("sf_conv", 512, "gru"), scale
+
+
+def test_bad_scales_block_and_inheritance_cycle_are_one_line_errors(tmp_path):
+    with pytest.raises(ConfigError, match=r"scales \['smok'\]; valid: .*smoke, cpu, paper"):
+        load_config(_child(tmp_path, "base: _pretrain\nscales: {smok: {seed: 1}}\n"), "smoke")
+    with pytest.raises(ConfigError, match="scales.smoke.sed"):
+        load_config(_child(tmp_path, "base: _pretrain\nscales: {smoke: {sed: 1}}\n"), "smoke")
+    _child(tmp_path, "base: b.yaml\n", "a")
+    with pytest.raises(ConfigError, match="inherits itself"):
+        load_config(_child(tmp_path, "base: a.yaml\n", "b"))
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in CONFIG_DIR.glob("*.yaml")))
+def test_every_shipped_config_resolves_typed_and_round_trips_at_every_scale(tmp_path, name):
+    for scale in (None, *SCALES):
+        cfg = load_config(name, scale)
+        save_config(cfg, tmp_path / "config.yaml")
+        assert yaml.safe_load((tmp_path / "config.yaml").read_text()) == cfg, scale  # plain YAML
+        assert load_config(str(tmp_path / "config.yaml")) == cfg, scale               # and valid as a config

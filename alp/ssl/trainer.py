@@ -37,16 +37,8 @@ def build_objective(cfg: dict) -> nn.Module:
     """The backbone with the objective's heads (``.backbone`` is what repr.pt exports)."""
     b, s = cfg["model"]["backbone"], cfg["ssl"]
     backbone = build_backbone(b["arch"], b["width"], b["norm"], b["input_pool"])
-    if s["objective"] not in OBJECTIVES:
-        raise UserError(f"ssl.objective {s['objective']!r}; valid: {', '.join(OBJECTIVES)}")
-    if s["init"] not in ("scratch", "imagenet"):
-        raise UserError(f"ssl.init {s['init']!r}; valid: scratch, imagenet")
+    # objective, init and init_file were checked at load (alp.config_schema.SSLObjective)
     if s["init"] == "imagenet":
-        if s["objective"] != "simclr":
-            raise UserError("ssl.init=imagenet is for simclr (the paper's SimCLR (FrImgNet)); cpc starts from scratch")
-        if not s["init_file"]:
-            raise UserError("ssl.init=imagenet needs a weights file: pass ssl.init_file=PATH (a torchvision "
-                            "ResNet state dict); no weights are downloaded")
         from alp.downstream.engine import imagenet_state_dict, load_body_state_dict
         load_body_state_dict(backbone.body, imagenet_state_dict(b["arch"], b["width"], s["init_file"]),
                              "ssl.init_file")
@@ -67,26 +59,22 @@ class ContrastiveTrainer:
             raise UserError(f"--resume: no checkpoint at {ckpt}")
         if not resume and ckpt.exists():
             raise UserError(f"run dir {self.run_dir} already holds a run; pass --resume or pick another --out")
-        dev = cfg["device"]
-        if dev not in ("auto", "cpu") and not str(dev).startswith("cuda"):
-            raise UserError(f"device={dev!r}; valid: auto, cpu, cuda")
-        use_cuda = torch.cuda.is_available() if dev == "auto" else str(dev).startswith("cuda")
+        dev = cfg["device"]  # cfg: from alp.config.load_config, so every value is of its type and range
+        use_cuda = torch.cuda.is_available() if dev == "auto" else dev.startswith("cuda")
         self.device = torch.device("cuda" if use_cuda else "cpu")
-        torch.set_num_threads(int(cfg["torch_threads"]))
+        torch.set_num_threads(cfg["torch_threads"])
         o = cfg["optim"]
-        self.batch_size, self.num_steps = int(o["batch_size"]), int(o["steps"])
-        if self.batch_size < 2 or self.num_steps < 1:
-            raise UserError(f"optim.batch_size={o['batch_size']}, optim.steps={o['steps']}; valid: >= 2 and >= 1")
+        self.batch_size, self.num_steps = o["batch_size"], o["steps"]
         d = cfg["data"]
-        self.data = RecordedFrames(d["frames"], d["holdout"], int(d["max_frames"]), int(cfg["seed"]))
+        self.data = RecordedFrames(d["frames"], d["holdout"], d["max_frames"], cfg["seed"])
         self._check_backbone_matches_run()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         save_config(cfg, self.run_dir / "config.yaml")
-        seed = int(cfg["seed"])
+        seed = cfg["seed"]
         random.seed(seed)
         torch.manual_seed(seed)
         self.model = build_objective(cfg).to(self.device)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=float(o["lr"]))
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=o["lr"])
         self.rng = np.random.default_rng(seed)
         self.aug = torch.Generator().manual_seed(seed + 1)  # training views (CPU: augment draws on the CPU)
         self.step = 0
@@ -100,7 +88,7 @@ class ContrastiveTrainer:
         if log:
             from torch.utils.tensorboard import SummaryWriter
             self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step + 1 if resume else None)
-        self.progress = log and bool(cfg["log"]["progress"])
+        self.progress = log and cfg["log"]["progress"]
 
     def _check_backbone_matches_run(self) -> None:
         """repr.pt must fit the same downstream models as the recording run's: warn on a mismatch."""
@@ -131,17 +119,17 @@ class ContrastiveTrainer:
     def evaluate(self, split: str = "heldout") -> dict[str, float]:
         """Mean loss, accuracy and chance over fixed batches of ``split`` (the same every call)."""
         e = self.cfg["eval"]
-        rng = np.random.default_rng(int(self.cfg["seed"]) + 17)
-        gen = torch.Generator().manual_seed(int(self.cfg["seed"]) + 18)
+        rng = np.random.default_rng(self.cfg["seed"] + 17)
+        gen = torch.Generator().manual_seed(self.cfg["seed"] + 18)
         pool = self.data.split(split)
         self.model.eval()
         sums: dict[str, float] = {}
-        for _ in range(int(e["batches"])):
-            out = self.model.loss(self._batch(self.model.sample(self.data, pool, int(e["batch_size"]), rng)), gen)
+        for _ in range(e["batches"]):
+            out = self.model.loss(self._batch(self.model.sample(self.data, pool, e["batch_size"], rng)), gen)
             for k, v in out.items():
                 sums[k] = sums.get(k, 0.0) + float(v)
         self.model.train()
-        return {k: v / int(e["batches"]) for k, v in sums.items()}
+        return {k: v / e["batches"] for k, v in sums.items()}
 
     def _eval_and_log(self) -> dict:
         r = {"step": self.step, **{f"heldout/{k}": v for k, v in self.evaluate().items()}}
@@ -166,14 +154,14 @@ class ContrastiveTrainer:
             from tqdm import tqdm
             bar = tqdm(total=self.num_steps, initial=self.step, desc=f"pretrain {self.cfg.get('name')}",
                        unit="step", dynamic_ncols=True)
-        every, ck = int(self.cfg["eval"]["every"]), int(self.cfg["log"]["checkpoint_every"])
+        every, ck = self.cfg["eval"]["every"], self.cfg["log"]["checkpoint_every"]
         try:
             if not self.evals:
                 self._eval_and_log()  # step 0: the initial network
             while self.step < stop_at:
                 m = self.train_step()
                 self.history.append(m)
-                if self.tb is not None and self.step % max(1, int(self.cfg["log"]["interval"])) == 0:
+                if self.tb is not None and self.step % self.cfg["log"]["interval"] == 0:
                     for k, v in m.items():
                         if k != "step":
                             self.tb.add_scalar(k, v, self.step)
