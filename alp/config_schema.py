@@ -267,9 +267,10 @@ class Reward(Section):
 
     @model_validator(mode="after")
     def _shared_is_crl_only(self):
-        if self.encoder == "shared" and self.type != "crl":
-            raise _rule(f"reward.encoder=shared is for reward.type=crl (the contrastive loss trains the policy "
-                        f"backbone); reward.type={self.type} takes policy, own or momentum")
+        if self.encoder == "shared" and self.type == "rnd":
+            # the RND error on a trained backbone can be driven to 0 by making its features constant
+            raise _rule("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
+                        "valid for rnd: policy, own, momentum")
         return self
 
 

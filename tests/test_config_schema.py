@@ -60,7 +60,7 @@ def test_values_are_coerced_to_their_key_type():
     ("rnd_alp", ["env.obs_size=128x72"], "env.obs_size=128x72 needs env.labels=false"),
     ("rnd", ["reward.encoder=policy"], "method.representation=reward needs a reward model with its own backbone"),
     ("rnd_alp", ["method.representation=idm"], "method.representation=idm needs idm.enabled=true and idm.encoder=own"),
-    ("rnd_alp", ["reward.encoder=shared"], "reward.encoder=shared is for reward.type=crl"),
+    ("rnd_alp", ["reward.encoder=shared"], "reward.encoder=shared is for crl"),
     ("simclr", ["ssl.init=imagenet", "ssl.objective=cpc"], "ssl.init=imagenet is for simclr"),
 ])
 def test_rules_between_keys_are_checked_at_load(name, overrides, expect):
