@@ -11,7 +11,8 @@ from alp.config import load_config
 from alp.downstream import engine
 from alp.downstream.commands import evaluate_model, finetune, load_trained
 from alp.downstream.depth import depth_model_from_config, evaluate_depth, resize_batch
-from alp.downstream.detection import body_of, evaluate_detection, hflip, maskrcnn_from_config
+from alp.data.transforms import hflip
+from alp.downstream.detection import body_of, evaluate_detection, maskrcnn_from_config
 from alp.errors import UserError
 from alp.models.backbone import build_backbone
 

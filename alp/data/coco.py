@@ -27,7 +27,9 @@ import torch
 from PIL import Image, UnidentifiedImageError
 from pycocotools import mask as mask_util
 
-from alp.envs.categories import CATEGORY_NAMES, COCO_CATEGORIES
+from alp.data.transforms import collate as collate_fn
+from alp.fileio import atomic_write_bytes
+from alp.protocol import CATEGORY_NAMES, COCO_CATEGORIES
 from alp.errors import UserError
 
 FORMAT = "alp-coco-1"
@@ -72,14 +74,9 @@ def _dumps(obj: Any) -> str:
 
 
 def _atomic_write_bytes(path: Path, data: bytes, *, fsync: bool = True) -> None:
-    """Write ``data`` to ``path`` via a temp file + ``os.replace`` so readers never see half a file."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        if fsync:
-            os.fsync(f.fileno())
-    os.replace(tmp, path)
+    """Write ``data`` atomically and, by default, durably: a dataset's files are fsynced
+    before the journal line that refers to them (see :meth:`CocoWriter.add`)."""
+    atomic_write_bytes(path, data, fsync=fsync)
 
 
 def _atomic_write_json(path: Path, obj: Any, *, indent: int | None = None, fsync: bool = True) -> None:
@@ -493,11 +490,6 @@ def _journal_count(path: Path) -> int:
         if isinstance(rec, dict) and rec.get("kind") == "image":
             n += 1
     return n
-
-
-def collate_fn(batch: Sequence[tuple]) -> tuple:
-    """Detection collate: ``[(img, tgt), ...] -> ((img, ...), (tgt, ...))`` (images may differ in size)."""
-    return tuple(zip(*batch))
 
 
 class CocoDataset(torch.utils.data.Dataset):

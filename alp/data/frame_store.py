@@ -14,6 +14,8 @@ from typing import Iterator
 
 import numpy as np
 
+from alp.fileio import atomic_open
+
 KEYS = ("rgb", "action", "env", "episode_id", "step")
 
 
@@ -49,9 +51,8 @@ class FrameStore:
         arrays["episode_id"] = arrays["episode_id"].astype(np.int64)
         arrays["step"] = arrays["step"].astype(np.int32)
         path = self.dir / f"chunk_{self.num_chunks:06d}.npz"
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
+        with atomic_open(path, "wb") as f:  # a file object: savez appends no ".npz" to the temp name
+            np.savez(f, **arrays)
         self.num_chunks += 1
 
     def pending(self) -> int:

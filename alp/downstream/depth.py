@@ -19,7 +19,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset
 
-from alp.downstream.detection import collate, hflip
+from alp.data.transforms import collate, random_hflip
 from alp.downstream.engine import init_state_dict, load_body_state_dict
 from alp.errors import UserError
 from alp.eval.depth_metrics import DepthAccumulator, valid_mask
@@ -163,8 +163,7 @@ def depth_loss(pred: torch.Tensor, target: torch.Tensor, kind: str = "l1", silog
 def depth_train_loss(model: nn.Module, batch, device: torch.device, *, image_size, kind: str = "l1",
                      flip_prob: float = 0.5) -> dict:
     images, targets = batch
-    pairs = [(im, t) if not (flip_prob > 0 and float(torch.rand(())) < flip_prob) else hflip(im, t)
-             for im, t in zip(images, targets)]
+    pairs = [random_hflip(im, t, flip_prob) for im, t in zip(images, targets)]
     x, d = resize_batch([p[0] for p in pairs], [p[1]["depth"] for p in pairs], image_size)
     x, d = x.to(device), d.to(device)
     pred = model(x)

@@ -22,11 +22,12 @@ from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredic
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 from torchvision.ops.misc import FrozenBatchNorm2d
 
-from alp.envs.categories import COCO_CATEGORIES, NUM_CLASSES
+from alp.data.transforms import collate, random_hflip
 from alp.errors import UserError
 from alp.eval.coco_eval import absent_categories, coco_ap50, coco_from_images, detections_to_coco
 from alp.models.backbone import Backbone, build_resnet_body
 from alp.downstream.engine import base_dataset, init_state_dict, load_body_state_dict
+from alp.protocol import COCO_CATEGORIES, NUM_CLASSES
 
 STAGES = {"layer1": "0", "layer2": "1", "layer3": "2", "layer4": "3"}
 
@@ -97,26 +98,8 @@ def maskrcnn_from_config(cfg: dict, load_init: bool = True) -> MaskRCNN:
 # ----------------------------------------------------------------------------- data
 
 
-def collate(batch):
-    return tuple(zip(*batch))
-
-
 def _image_id(target) -> int:
     return int(torch.as_tensor(target["image_id"]).reshape(-1)[0])
-
-
-def hflip(image: torch.Tensor, target: dict) -> tuple[torch.Tensor, dict]:
-    """Mirror an image ``[3, H, W]`` and its boxes (XYXY), masks ``[K, H, W]`` and depth ``[H, W]``."""
-    w = image.shape[-1]
-    t = dict(target)
-    if "boxes" in t:
-        b = t["boxes"].clone()
-        b[:, [0, 2]] = w - t["boxes"][:, [2, 0]]
-        t["boxes"] = b
-    for key in ("masks", "depth"):
-        if key in t:
-            t[key] = t[key].flip(-1)
-    return image.flip(-1), t
 
 
 def prepare_batch(batch, device: torch.device, flip_prob: float = 0.0, generator: torch.Generator | None = None):
@@ -125,8 +108,7 @@ def prepare_batch(batch, device: torch.device, flip_prob: float = 0.0, generator
     images, targets = batch
     out_i, out_t = [], []
     for img, tgt in zip(images, targets):
-        if flip_prob > 0 and float(torch.rand((), generator=generator)) < flip_prob:
-            img, tgt = hflip(img, tgt)
+        img, tgt = random_hflip(img, tgt, flip_prob, generator)
         boxes = tgt["boxes"].reshape(-1, 4).float()
         keep = (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
         t = {"boxes": boxes[keep].to(device), "labels": tgt["labels"][keep].to(device).long(),

@@ -20,6 +20,7 @@ import torch.nn as nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
 from alp.errors import UserError
+from alp.fileio import atomic_torch_save
 from alp.provenance import code_version  # noqa: F401  (re-exported: results record it)
 
 # ----------------------------------------------------------------------------- init
@@ -249,14 +250,6 @@ def resolve_device(name: str) -> torch.device:
 
 
 # ----------------------------------------------------------------------------- files
-
-
-def atomic_torch_save(obj, path: str | os.PathLike) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 class TrainingDiverged(UserError):

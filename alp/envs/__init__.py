@@ -5,10 +5,11 @@ to provide a gymnasium env with the same observation (``{"rgb"}``), actions and
 ``info`` keys (``pose``, ``scene``, ``depth``, ``instances``, ``objects``).
 """
 from alp.envs.scenes import SPLITS, resolve_scene, resolve_scenes  # noqa: F401
+from alp.protocol import ACTION_NAMES  # noqa: F401
 
-# ``DoomEnv`` and friends are imported on first use, so that ``alp.envs.categories`` (which
-# Stage 2 needs) imports without ViZDoom installed.
-_LAZY = {"ACTION_NAMES": "alp.envs.doom_env", "DoomEnv": "alp.envs.doom_env", "make_env": "alp.envs.doom_env"}
+# ``DoomEnv`` and friends are imported on first use, so that ``alp.envs`` (and the modules
+# under it that need no engine: scenes, geometry, categories) import without ViZDoom.
+_LAZY = {"DoomEnv": "alp.envs.doom_env", "make_env": "alp.envs.doom_env"}
 
 
 def __getattr__(name: str):

@@ -30,9 +30,10 @@ from alp.envs.geometry import load_geometry
 from alp.envs.labels import MIN_BOX_SIDE, MIN_FILL, depth_metres, instance_labels
 from alp.envs.scenes import resolve_scenes
 from alp.envs.vizdoom_game import make_game, new_episode
+from alp.protocol import (  # noqa: F401 - ACTION_NAMES re-exported
+    ACTION_NAMES, EPISODE_STEPS, FORWARD, FORWARD_UNITS, TURN_DEGREES, TURN_LEFT, TURN_RIGHT,
+)
 
-FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2
-ACTION_NAMES = ("forward", "left", "right")
 # ViZDoom freezes the player for the first tics of an episode (vizdoom-notes: ~7).
 FREEZE_TICS = 8
 
@@ -98,7 +99,8 @@ class DoomEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 35}  # Doom runs 35 tics a second
 
     def __init__(self, scenes: str | list[str] = "train", resolution: str = "160x120", labels: bool = True,
-                 max_steps: int = 512, forward_units: float = 16.0, turn_degrees: float = 30.0,
+                 max_steps: int = EPISODE_STEPS, forward_units: float = FORWARD_UNITS,
+                 turn_degrees: float = TURN_DEGREES,
                  min_box_side: float = MIN_BOX_SIDE, min_fill: float = MIN_FILL, obs_size: str | None = None,
                  seed: int | None = None, render_mode: str | None = None):
         from alp.errors import UserError

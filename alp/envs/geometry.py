@@ -495,15 +495,18 @@ class MapGeometry:
 
     # ---- persistence ---------------------------------------------------------------
     def to_npz(self, path: Path) -> None:
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(
-            tmp, floors=self.floors, ceilings=self.ceilings, seg=self.seg, front=self.front, back=self.back,
-            blocking=self.blocking, sec_lines=self.sec_lines, start=np.array(self.start), reachable=self.reachable,
-            grid_origin=np.array(self.grid_origin), cell=np.array(self.cell), free=self.free,
-            objects=np.array(json.dumps(self.objects)), scene=np.array(self.scene),
-            movers=np.array(json.dumps({str(k): list(v) for k, v in self.movers.items()})),
-            teleports=self.teleports, counts=np.array(json.dumps(self.counts)))
-        os.replace(tmp, path)
+        from alp.fileio import atomic_open
+
+        # A file object: savez appends no ".npz" to the temp name. unique: env workers that
+        # load one map at once each write their own and the last rename wins.
+        with atomic_open(path, "wb", unique=True) as f:
+            np.savez_compressed(
+                f, floors=self.floors, ceilings=self.ceilings, seg=self.seg, front=self.front, back=self.back,
+                blocking=self.blocking, sec_lines=self.sec_lines, start=np.array(self.start), reachable=self.reachable,
+                grid_origin=np.array(self.grid_origin), cell=np.array(self.cell), free=self.free,
+                objects=np.array(json.dumps(self.objects)), scene=np.array(self.scene),
+                movers=np.array(json.dumps({str(k): list(v) for k, v in self.movers.items()})),
+                teleports=self.teleports, counts=np.array(json.dumps(self.counts)))
 
     @classmethod
     def from_npz(cls, path: Path) -> "MapGeometry":

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from alp.envs.categories import category_of
+from alp.protocol import MAP_UNITS_PER_METRE, MIN_BOX_SIDE, MIN_FILL, category_of  # noqa: F401
 
 # Depth buffer units to metres. ViZDoom's depth is the renderer's scale, about 14 units
 # per 100 map units (maintainer, ViZDoom #192), i.e. 1 unit = 100/14 map units; Doom's
 # scale is about 32 map units per metre. tests/test_env.py checks the constant against
 # ray casts on the map geometry.
-MAP_UNITS_PER_METRE = 32.0
 DEPTH_UNIT_MAP_UNITS = 100.0 / 14.0
 DEPTH_TO_METRES = DEPTH_UNIT_MAP_UNITS / MAP_UNITS_PER_METRE  # about 0.223 m per depth unit
 # 255 means "beyond range" on the uint8 buffer: not a valid depth.
@@ -26,9 +25,6 @@ DEPTH_INVALID = 255
 # camera (seen: 1, 0, then 194 on the bottom rows), so flats are marked invalid and depth
 # is supervised and scored on walls and things only.
 FLAT_LABEL = 1
-
-MIN_BOX_SIDE = 0.05  # of the image side
-MIN_FILL = 0.30      # mask pixels over box pixels
 
 
 def depth_metres(depth_buffer: np.ndarray, labels_buffer: np.ndarray | None = None) -> np.ndarray:

@@ -90,10 +90,11 @@ def engine_launcher() -> str | None:
         return None
     path = folder / f"vizdoom-launcher-{digest}"
     if not path.is_file():
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(script)
-        tmp.chmod(0o755)
-        os.replace(tmp, path)
+        from alp.fileio import atomic_path
+
+        with atomic_path(path, unique=True) as tmp:  # owners start at once: each writes its own
+            tmp.write_text(script)
+            tmp.chmod(0o755)
     _launcher = str(path)
     return _launcher
 

@@ -38,6 +38,7 @@ from pathlib import Path
 
 from alp.envs.scenes import SceneSpec, resolve_scene
 from alp.errors import UserError
+from alp.fileio import atomic_path
 
 PREPARE_VERSION = 4
 OBSTACLES = ("doors", "stairs", "movers", "teleports")
@@ -323,9 +324,8 @@ def _self_lines(ed) -> list[list[float]]:
 def _atomic_write(path: Path, write) -> None:
     # Several env workers may prepare the same WAD at once: each writes its own temporary
     # file and the last rename wins (the contents are identical).
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    write(str(tmp))
-    os.replace(tmp, path)
+    with atomic_path(path, unique=True) as tmp:
+        write(str(tmp))
 
 
 @lru_cache(maxsize=None)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from alp.envs.categories import category_of
+from alp.protocol import category_of
 from alp.envs.geometry import MapGeometry, load_geometry
 from alp.envs.labels import MAP_UNITS_PER_METRE
 from alp.envs.prepare import OBSTACLES

@@ -6,13 +6,7 @@ import os
 from functools import lru_cache
 
 from alp.errors import UserError
-
-TRAIN_MAPS = ["MAP01", "MAP02", "MAP03", "MAP04", "MAP05", "MAP06", "MAP08", "MAP09", "MAP10", "MAP12", "MAP13",
-              "MAP14", "MAP15", "MAP17", "MAP19", "MAP20", "MAP21", "MAP22", "MAP24", "MAP25", "MAP26", "MAP27",
-              "MAP28", "MAP29", "MAP32"]
-TEST_MAPS = ["MAP07", "MAP11", "MAP16", "MAP18", "MAP23"]
-DEFAULT_WAD = "freedoom2"
-SPLITS = {"train": [f"{DEFAULT_WAD}:{m}" for m in TRAIN_MAPS], "test": [f"{DEFAULT_WAD}:{m}" for m in TEST_MAPS]}
+from alp.protocol import DEFAULT_WAD, SPLITS, TEST_MAPS, TRAIN_MAPS  # noqa: F401 - the protocol's lists
 
 
 @dataclasses.dataclass(frozen=True)

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from alp.envs.geometry import MapGeometry, load_geometry
+from alp.fileio import atomic_path
 
 
 class CoverageTracker:
@@ -48,7 +49,7 @@ def draw_map(ax, geo: MapGeometry, show_free: bool = True, show_objects: bool = 
     """Walls (one-sided lines) black, steps and openings grey, free reachable floor shaded."""
     from matplotlib.collections import LineCollection
 
-    from alp.envs.categories import CATEGORY_NAMES, category_of
+    from alp.protocol import CATEGORY_NAMES, category_of
 
     if show_free and geo.free is not None:
         x0, y0 = geo.grid_origin
@@ -91,10 +92,8 @@ def draw_poses(ax, poses: np.ndarray, colour="magenta", arrow: float = 96.0, lab
 
 def save_figure(fig, out_png: str | os.PathLike) -> Path:
     out = Path(out_png)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
-    os.replace(tmp, out)
+    with atomic_path(out, mkdir=True) as tmp:  # the temp name has no image extension: say the format
+        fig.savefig(tmp, dpi=110, bbox_inches="tight", format=out.suffix.lstrip(".") or "png")
     return out
 
 

@@ -16,7 +16,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from alp.envs.categories import CATEGORY_NAMES
+from alp.fileio import atomic_path
+from alp.protocol import CATEGORY_NAMES
 
 # One fixed colour per category id (RGB in [0, 1]), so a class looks the same in every picture.
 CATEGORY_COLORS: dict[int, tuple[float, float, float]] = {
@@ -64,7 +65,7 @@ def overlay_instances(ax, image: Any, boxes: Any = None, labels: Any = None, mas
         ax: a matplotlib Axes.
         image: [3, H, W] float in [0, 1] (tensor or array) or [H, W, 3] uint8 / float.
         boxes: [K, 4] XYXY pixels, or None.
-        labels: [K] category ids 1..6 (names from ``alp.envs.categories``), or None.
+        labels: [K] category ids 1..8 (names from ``alp.protocol``), or None.
         masks: [K, H, W] or [K, 1, H, W] (Mask R-CNN output); binary, or probabilities
             thresholded at ``mask_threshold``. None draws no masks.
         scores: [K] confidences; if given, shown after the name and instances under
@@ -168,7 +169,7 @@ def render_dataset_grid(dataset_or_dir, out_png: str | os.PathLike, *, n: int = 
 
     Each cell is the RGB image with ground-truth masks, boxes and class names, and beside
     it the depth map (metres, with a scale). Cell titles give the scene and image id.
-    The PNG is written atomically (temp file + ``os.replace``).
+    The PNG is written atomically (:func:`alp.fileio.atomic_path`).
     """
     ds, indices = _resolve(dataset_or_dir)
     out_png = Path(out_png)
@@ -205,8 +206,6 @@ def render_dataset_grid(dataset_or_dir, out_png: str | os.PathLike, *, n: int = 
             depth_panel(dax, target["depth"], title="depth")
     fig.tight_layout()
 
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_png.with_name(out_png.name + ".tmp")
-    fig.savefig(tmp, format="png")
-    os.replace(tmp, out_png)
+    with atomic_path(out_png, mkdir=True) as tmp:
+        fig.savefig(tmp, format="png")
     return out_png

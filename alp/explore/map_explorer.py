@@ -32,11 +32,12 @@ import math
 
 import numpy as np
 
-FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2  # as alp.envs.doom_env (not imported: it starts no engine here)
+# From the protocol, not from alp.envs.doom_env: no engine starts here.
+from alp.protocol import FORWARD, MAP_UNITS_PER_METRE, TURN_LEFT, TURN_RIGHT
+
 UNKNOWN, FREE, OCCUPIED = 0, 1, 2
 EYE_HEIGHT = 41.0        # Doom's player view height, map units
 PLAYER_RADIUS = 16.0
-MAP_UNITS_PER_METRE = 32.0
 
 DEFAULTS = {
     "cell": 16.0,                 # map units per grid cell

@@ -45,9 +45,9 @@ def machine() -> dict:
 
 
 def write_json(obj, path: Path) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, sort_keys=True, default=str) + "\n")
-    os.replace(tmp, path)
+    from alp.fileio import atomic_write_json
+
+    atomic_write_json(path, obj, indent=1, sort_keys=True, default=str)
 
 
 def read_result(node_dir: Path, key: str) -> dict | None:

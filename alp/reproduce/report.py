@@ -16,6 +16,7 @@ import os
 import shutil
 from pathlib import Path
 
+from alp.fileio import atomic_write_text
 from alp.reproduce import tables as T
 
 TIMING_HEADING = "## Time and machine"
@@ -333,6 +334,4 @@ def build_report(results: Path) -> tuple[Path, Path]:
 
 
 def _write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)

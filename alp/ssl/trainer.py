@@ -21,8 +21,9 @@ import yaml
 
 from alp.config import save_config
 from alp.errors import UserError
+from alp.fileio import atomic_torch_save, atomic_write_text
 from alp.models.backbone import build_backbone
-from alp.rl.trainer import CHECKPOINT, atomic_save, export_representation
+from alp.rl.trainer import CHECKPOINT, export_representation
 from alp.ssl.frames import RecordedFrames, frames_dir
 from alp.ssl.objectives import CPC, SimCLR
 
@@ -218,20 +219,18 @@ class ContrastiveTrainer:
                               {"update": self.step, "frames": int(self.step * self.batch_size),
                                "code_version": code_version(), "heldout": last})
         out = self.run_dir / "metrics.json"
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(summary, indent=1))
-        os.replace(tmp, out)
+        atomic_write_text(out, json.dumps(summary, indent=1))
 
     def close(self) -> None:
         if self.tb is not None:
             self.tb.close()
 
     def save_checkpoint(self) -> None:
-        atomic_save({"step": self.step, "config": self.cfg, "model": self.model.state_dict(),
-                     "optimizer": self.optimizer.state_dict(), "evals": self.evals,
-                     "rng": {"numpy_gen": self.rng.bit_generator.state, "aug": self.aug.get_state(),
-                             "torch": torch.get_rng_state(), "python": random.getstate()}},
-                    self.run_dir / CHECKPOINT)
+        atomic_torch_save({"step": self.step, "config": self.cfg, "model": self.model.state_dict(),
+                           "optimizer": self.optimizer.state_dict(), "evals": self.evals,
+                           "rng": {"numpy_gen": self.rng.bit_generator.state, "aug": self.aug.get_state(),
+                                   "torch": torch.get_rng_state(), "python": random.getstate()}},
+                          self.run_dir / CHECKPOINT)
 
     def _load(self, path: Path) -> None:
         ckpt = torch.load(path, map_location=self.device, weights_only=False)
