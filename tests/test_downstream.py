@@ -9,7 +9,7 @@ import torch.nn as nn
 
 from alp.config import load_config
 from alp.downstream import engine
-from alp.downstream.commands import evaluate_model, finetune, load_trained
+from alp.downstream.api import evaluate_model, finetune, load_trained
 from alp.downstream.depth import depth_model_from_config, evaluate_depth, resize_batch
 from alp.data.transforms import hflip
 from alp.downstream.detection import body_of, evaluate_detection, maskrcnn_from_config

@@ -345,7 +345,7 @@ FT_OVER = ["train.max_steps=12", "train.ckpt_every=5"]
 def ft_full(eval_set, tmp_path_factory):
     """An uninterrupted smoke fine-tune (12 steps, checkpoints at 5 and 10) and its config."""
     from alp.config import load_config
-    from alp.downstream.commands import finetune
+    from alp.downstream.api import finetune
 
     cfg = load_config("detect", "smoke", [f"data={eval_set}", "init=scratch", *FT_OVER])
     run = tmp_path_factory.mktemp("ft") / "full"
@@ -365,7 +365,7 @@ def test_item7_finetune_resume_mid_epoch_is_exact(eval_set, ft_full, tmp_path, m
     """Killed right after the step-5 checkpoint, in the middle of an epoch, the resumed run
     ends with the weights of an uninterrupted one (same batches, same flips, same samplers)."""
     from alp.downstream import engine
-    from alp.downstream.commands import finetune
+    from alp.downstream.api import finetune
     from alp.downstream.detection import drop_empty
 
     cfg, full = ft_full
@@ -513,10 +513,10 @@ def test_item5_failed_start_leaves_nothing_so_the_fixed_command_runs(tmp_path, c
 
 
 def test_item6_evaluate_checks_its_out_before_computing(tmp_path, capsys, monkeypatch):
-    from alp.downstream import commands
+    from alp.downstream import api
 
     calls = []
-    monkeypatch.setattr(commands, "evaluate_model", lambda *a, **k: calls.append(a) or {})
+    monkeypatch.setattr(api, "evaluate_model", lambda *a, **k: calls.append(a) or {})
     (tmp_path / "data").mkdir()
     (tmp_path / "a_file").write_text("")
     out = tmp_path / "a_file" / "eval.json"  # its parent is a file: nothing can be written there

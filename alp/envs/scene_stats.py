@@ -6,10 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from alp.protocol import category_of
 from alp.envs.geometry import MapGeometry, load_geometry
-from alp.envs.labels import MAP_UNITS_PER_METRE
 from alp.envs.prepare import OBSTACLES
+from alp.protocol import MAP_UNITS_PER_METRE, category_of
 
 
 def reachable_area_m2(geo: MapGeometry) -> float:
@@ -67,21 +66,3 @@ def format_table(rows: list[dict], label: str) -> str:
                      f"| {tot['movers']} | {tot['teleports']} |")
     return "\n".join(lines)
 
-
-def render_before_after(scenes: list[str], out_png) -> "object":
-    """Top-down maps of ``scenes``: as shipped (top row) and prepared (bottom row); the
-    free reachable floor is shaded green, labelled things are dots."""
-    from matplotlib.figure import Figure
-
-    from alp.eval.maps import draw_map, save_figure
-
-    fig = Figure(figsize=(4.2 * len(scenes), 8.6))
-    for k, s in enumerate(scenes):
-        for row, (obs, what) in enumerate((((), "as shipped"), (OBSTACLES, "prepared"))):
-            geo = load_geometry(s, obs)
-            ax = fig.add_subplot(2, len(scenes), row * len(scenes) + k + 1)
-            draw_map(ax, geo)
-            t, r = labelled_on_reachable(geo)
-            ax.set_title(f"{s} {what}: {reachable_area_m2(geo):.0f} m², {r}/{t} things", fontsize=8)
-    fig.suptitle("reachable floor (green) before and after preparation")
-    return save_figure(fig, out_png)

@@ -122,3 +122,23 @@ def render_scene_maps(poses_by_scene: dict[str, np.ndarray], out_png, trajectori
     if title:
         fig.suptitle(title)
     return save_figure(fig, out_png)
+
+
+def render_before_after(scenes: list[str], out_png) -> Path:
+    """Top-down maps of ``scenes``: as shipped (top row) and prepared (bottom row); the
+    free reachable floor is shaded green, labelled things are dots."""
+    from matplotlib.figure import Figure
+
+    from alp.envs.prepare import OBSTACLES
+    from alp.envs.scene_stats import labelled_on_reachable, reachable_area_m2
+
+    fig = Figure(figsize=(4.2 * len(scenes), 8.6))
+    for k, s in enumerate(scenes):
+        for row, (obs, what) in enumerate((((), "as shipped"), (OBSTACLES, "prepared"))):
+            geo = load_geometry(s, obs)
+            ax = fig.add_subplot(2, len(scenes), row * len(scenes) + k + 1)
+            draw_map(ax, geo)
+            t, r = labelled_on_reachable(geo)
+            ax.set_title(f"{s} {what}: {reachable_area_m2(geo):.0f} m², {r}/{t} things", fontsize=8)
+    fig.suptitle("reachable floor (green) before and after preparation")
+    return save_figure(fig, out_png)

@@ -5,5 +5,5 @@ graph.py    tables -> nodes (eval sets, pretraining, policy maps, fine-tunes, ev
 node.py     runs one node in its own process (``python -m alp.reproduce.node``), resumable
 launch.py   runs a graph: local processes (concurrent.futures), or Ray tasks
 report.py   report.md / report.html from the small results under docs/results-SCALE/
-commands.py the CLI
+(the CLI, ``alp reproduce``, is alp/cli/reproduce.py)
 """

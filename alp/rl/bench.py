@@ -16,21 +16,6 @@ DEFAULT_CONFIGS = ("random", "rnd", "rnd_alp", "ppo_sf")
 PARTS = ("env", "act", "reward", "update", "collect")
 
 
-def add_bench_args(p) -> None:
-    p.add_argument("--configs", nargs="+", default=list(DEFAULT_CONFIGS),
-                   help="method configs to time; NAME:key=value,key=value times a variant")
-    p.add_argument("--repeats", type=int, default=1,
-                   help="rounds over all configs (interleaved); the table gives each one's median")
-    p.add_argument("--updates", type=int, default=4, help="updates per config (the first is a warm-up)")
-    p.add_argument("--scale", default="cpu", choices=["smoke", "cpu", "paper"])
-    p.add_argument("--out", default="runs/bench/pretrain", help="where the table and figure go")
-    p.add_argument("--reference", choices=["sample-factory"], default=None,
-                   help="also run Sample Factory 2.1.1's ViZDoom APPO (benchmarks/sample_factory.sh, its own venv) "
-                        "in every round, interleaved with the configs (ppo_sf added if missing), and print the ratio")
-    p.add_argument("--reference-seconds", type=int, default=150, help="wall time of each Sample Factory run")
-    p.add_argument("overrides", nargs="*", metavar="key=value")
-
-
 def split_variant(label: str) -> tuple[str, list[str], dict[str, str]]:
     """``NAME:key=value,KEY=value`` -> (config name, config overrides, environment variables).
 

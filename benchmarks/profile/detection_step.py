@@ -3,7 +3,7 @@
 import sys, time, statistics as st, torch
 from collections import defaultdict
 from alp.config import load_config
-from alp.downstream.commands import open_dataset
+from alp.downstream.api import open_dataset
 from alp.downstream.detection import maskrcnn_from_config, collate, detection_loss, drop_empty
 from alp.downstream.engine import infinite_loader
 clock = time.thread_time

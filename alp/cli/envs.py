@@ -1,9 +1,10 @@
-"""``alp collect-eval``, ``alp show`` and ``alp show-map``."""
+"""``alp scenes stats``, ``alp collect-eval``, ``alp show`` and ``alp show-map``."""
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
+from alp.cli.args import add_scale_args, add_scenes_arg
 from alp.errors import UserError
 
 
@@ -82,15 +83,11 @@ def _show_map(args) -> int:
     return 0
 
 
-def add_scenes_arg(p: argparse.ArgumentParser, what: str = "maps to use") -> None:
-    p.add_argument("--scenes", default=None, metavar="LIST",
-                   help=f"{what}: a split name (train, test) or comma-separated wad:MAP, e.g. freedoom1:E1M1,E1M2")
-
-
 def _scenes_stats(args) -> int:
     import json
 
-    from alp.envs.scene_stats import cumulative_shares, format_table, render_before_after, scene_stats
+    from alp.envs.scene_stats import cumulative_shares, format_table, scene_stats
+    from alp.eval.maps import render_before_after
     from alp.envs.scenes import SPLITS, resolve_scenes
 
     scenes = args.scenes if args.scenes is not None else args.scenes_pos
@@ -114,8 +111,6 @@ def _scenes_stats(args) -> int:
 
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
-    from alp.cli import add_scale_args
-
     p = sub.add_parser("scenes", help="scene sets and what the prepared maps change (`alp scenes stats train`)")
     ssub = p.add_subparsers(dest="scenes_command", metavar="SUBCOMMAND", required=True)
     q = ssub.add_parser("stats", help="per map and split: reachable floor before/after preparation, labelled "

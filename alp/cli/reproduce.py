@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 from alp.errors import UserError
+from alp.protocol import SCALES
 
 DEFAULT_SEEDS = {"smoke": 1, "cpu": 3, "paper": 3}
 
@@ -113,7 +114,7 @@ def add_commands(sub) -> None:
                     "beside the paper's numbers. A rerun serves finished nodes from the cache and resumes "
                     "interrupted ones. Tables: " + "; ".join(f"{t.id} {t.title}" for t in TABLES.values()),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--scale", choices=["smoke", "cpu", "paper"], default="smoke")
+    p.add_argument("--scale", choices=list(SCALES), default="smoke")
     p.add_argument("--seeds", type=int, default=None, help="seeds per row (default: 1 at smoke, 3 at cpu/paper)")
     p.add_argument("--only", nargs="+", metavar="TABLE", help=f"tables to run ({', '.join(TABLES)}); default all")
     p.add_argument("--methods", default=None,

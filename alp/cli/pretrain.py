@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from alp.cli.args import add_scale_args
+
 
 def add_commands(sub) -> None:
-    from alp.cli import add_scale_args
-
     p = sub.add_parser("pretrain", help="Stage 1: explore, learn the representation, collect labelled frames",
                        description="Pretrain a representation. Exploration methods: rnd_alp, crl_alp, rnd, crl, "
                                    "random, rnd_alp_pg, rnd_alp_idm, ppo_sf, map_explorer (an occupancy-map frontier explorer "
@@ -83,10 +83,10 @@ def add_eval_policy(sub) -> None:
 
 def run_eval_policy(args) -> int:
     import json
-    import os
 
     from alp.errors import UserError
     from alp.eval.maps import render_scene_maps
+    from alp.fileio import atomic_write_text
     from alp.rl.evaluate import evaluate_policy, paired
 
     res = evaluate_policy(args.run, args.split, args.episodes_per_scene, args.checkpoint, args.seed,
@@ -96,9 +96,7 @@ def run_eval_policy(args) -> int:
     trajectories = res.pop("trajectories")
     occupancy = res.pop("occupancy", {})
     out = run / f"{stem}.json"
-    tmp = out.with_name(out.name + ".tmp")
-    tmp.write_text(json.dumps(res, indent=1))
-    os.replace(tmp, out)
+    atomic_write_text(out, json.dumps(res, indent=1))
     first = dict(sorted(trajectories.items())[:6])  # a picture of the first six scenes
     png = render_scene_maps(first, run / f"{stem}.png", trajectories=True,
                             title=f"{res['method']} ({args.checkpoint}) on fixed {args.split} episodes")

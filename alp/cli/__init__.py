@@ -1,43 +1,36 @@
-"""The single ``alp`` command. Each stage adds its own subcommands.
+"""The single ``alp`` command: every argparse parser and command handler of alp lives in
+this package, and only here (``tests/test_architecture.py`` checks it).
 
-Subcommand modules expose ``add_commands(subparsers)``; each parser sets
-``func(args) -> int``. Errors that users cause (bad config key, unknown map, missing
-file) are printed as one line and exit with status 2.
+Each module below adds its subcommands with ``add_commands(subparsers)``; each parser sets
+``func(args) -> int``. The handlers turn arguments into calls of the library packages
+(``alp.envs``, ``alp.data``, ``alp.rl``, ``alp.downstream``, ...), which never import this
+package. Errors that users cause (bad config key, unknown map, missing file) are printed
+as one line and exit with status 2.
+
+    alp.cli.envs        scenes, collect-eval, show, show-map
+    alp.cli.data        check
+    alp.cli.bench       bench env|pretrain|finetune
+    alp.cli.pretrain    pretrain, eval-policy
+    alp.cli.downstream  finetune, evaluate, show-predictions
+    alp.cli.smoke       smoke (one method end to end)
+    alp.cli.reproduce   reproduce (the README's main job: the paper's tables)
 """
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
-# Modules that contribute subcommands; a plain list says what runs.
-COMMAND_MODULES = [
-    "alp.envs.commands",        # collect-eval, show, show-map
-    "alp.data.commands",        # check
-    "alp.bench",                # bench env|pretrain|finetune
-    "alp.rl.commands",          # pretrain, eval-policy
-    "alp.downstream.commands",  # finetune, evaluate, show-predictions
-    "alp.pipeline",             # smoke (one method end to end)
-    "alp.reproduce.commands",   # reproduce (the README's main job: the paper's tables)
-]
+from alp.cli.args import add_scale_args  # noqa: F401 - the shared arguments, re-exported
+from alp.cli import bench, data, downstream, envs, pretrain, reproduce, smoke
 
-
-def add_scale_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scale", choices=["smoke", "cpu", "paper"], default="smoke",
-                   help="set of config values to use (default: smoke)")
-    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides, e.g. env.resolution=256x192")
+# In the order `alp --help` lists them.
+COMMAND_MODULES = (envs, data, bench, pretrain, downstream, smoke, reproduce)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="alp", description="Action-Aware Embodied Learning for Perception (ViZDoom).")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name == name:  # a stage not built yet
-                continue
-            raise
+    for mod in COMMAND_MODULES:
         mod.add_commands(sub)
     return parser
 
@@ -69,7 +62,3 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"alp {args.command}: interrupted", file=sys.stderr)
         return 130
-
-
-if __name__ == "__main__":
-    sys.exit(main())

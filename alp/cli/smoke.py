@@ -2,7 +2,7 @@
 
 1. Evaluation sets (Train Split, Test Split) from random reachable poses, with pictures.
 2. Stage 1: ``alp pretrain --config rnd_alp`` (exploration, shared backbone + IDM, and the
-   labelled frames it collects), when that stage is installed.
+   labelled frames it collects).
 3. Stage 2: Mask R-CNN and depth fine-tuned from the exported ``repr.pt`` on those
    frames, evaluated on both splits; a table of box/mask AP50 and depth RMSE.
 Each step is the same CLI command a user would run; outputs go under ``--out``.
@@ -10,10 +10,11 @@ Each step is the same CLI command a user would run; outputs go under ``--out``.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import time
 from pathlib import Path
+
+from alp.protocol import SCALES
 
 
 def _run(argv: list[str]) -> None:
@@ -41,29 +42,26 @@ def _smoke(args) -> int:
         pictures += [d / "figures" / "grid.png", d / "figures" / "poses_map.png"]
         evals[split] = d
     results = {}
-    if importlib.util.find_spec("alp.rl.commands") and importlib.util.find_spec("alp.downstream.commands"):
-        run = out / "pretrain" / args.method
-        # A rerun into the same --out picks up where the last one stopped.
-        if not (run / "repr.pt").exists():
-            _run(["pretrain", "--config", args.method, "--scale", scale, "--out", str(run)] +
-                 (["--resume"] if (run / "checkpoint.pt").exists() else []))
-        repr_pt, data = run / "repr.pt", run / "dataset"
-        for task in ("detect", "depth"):
-            ft = out / "finetune" / task
-            if not (ft / "model.pt").exists():
-                _run(["finetune", task, "--data", str(data), "--init", str(repr_pt), "--out", str(ft), "--scale",
-                      scale] + (["--resume"] if (ft / "checkpoints" / "last.pt").exists() else []))
-            for split in ("train", "test"):
-                res = ft / f"eval_{split}.json"
-                _run(["evaluate", str(ft), "--split", split, "--data", str(evals[split]), "--out", str(res)])
-                results[(task, split)] = json.loads(res.read_text())
-            png = ft / "predictions.png"
-            _run(["show-predictions", str(ft), str(evals["test"]), "--out", str(png)])
-            pictures.append(png)
-        pictures += sorted(run.glob("maps/*.png"))[-1:]
-        _print_table(results)
-    else:
-        print("\nStage 1/2 modules are not installed in this build: only the evaluation sets were made.")
+    run = out / "pretrain" / args.method
+    # A rerun into the same --out picks up where the last one stopped.
+    if not (run / "repr.pt").exists():
+        _run(["pretrain", "--config", args.method, "--scale", scale, "--out", str(run)] +
+             (["--resume"] if (run / "checkpoint.pt").exists() else []))
+    repr_pt, data = run / "repr.pt", run / "dataset"
+    for task in ("detect", "depth"):
+        ft = out / "finetune" / task
+        if not (ft / "model.pt").exists():
+            _run(["finetune", task, "--data", str(data), "--init", str(repr_pt), "--out", str(ft), "--scale",
+                  scale] + (["--resume"] if (ft / "checkpoints" / "last.pt").exists() else []))
+        for split in ("train", "test"):
+            res = ft / f"eval_{split}.json"
+            _run(["evaluate", str(ft), "--split", split, "--data", str(evals[split]), "--out", str(res)])
+            results[(task, split)] = json.loads(res.read_text())
+        png = ft / "predictions.png"
+        _run(["show-predictions", str(ft), str(evals["test"]), "--out", str(png)])
+        pictures.append(png)
+    pictures += sorted(run.glob("maps/*.png"))[-1:]
+    _print_table(results)
     print(f"\nalp smoke ({scale}) finished in {time.time() - t0:.0f} s. Pictures:")
     for p in pictures:
         print(f"  {p}")
@@ -94,7 +92,7 @@ def _print_table(results: dict) -> None:
 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("smoke", help="the whole pipeline (eval sets, pretraining, fine-tuning, evaluation)")
-    p.add_argument("--scale", choices=["smoke", "cpu", "paper"], default="smoke")
+    p.add_argument("--scale", choices=list(SCALES), default="smoke")
     p.add_argument("--method", default="rnd_alp", help="pretraining config (default rnd_alp)")
     p.add_argument("--out", default="runs/smoke", help="output dir (default runs/smoke)")
     p.set_defaults(func=_smoke)
