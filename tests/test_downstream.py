@@ -378,3 +378,21 @@ def test_vit_depth_decoder_shapes_and_init(tmp_path):
     target[:, :4] = 0  # invalid rows are not in the loss
     assert depth_loss(pred, target, "l1").item() == pytest.approx(1.0, rel=1e-3)
     depth_loss(pred, target, "silog").backward()
+
+
+def test_random_hflip_draws_once_per_image_only_when_it_may_flip():
+    """detection and depth share one flip: prob 0 leaves the random stream alone, prob 1
+    always mirrors; otherwise one draw per image decides, as before the merge."""
+    from alp.data.transforms import random_hflip
+
+    img = torch.arange(6.0).reshape(1, 2, 3).expand(3, 2, 3)
+    t = {"boxes": torch.tensor([[0.0, 0.0, 1.0, 2.0]]), "depth": torch.arange(6.0).reshape(2, 3)}
+    g = torch.Generator().manual_seed(0)
+    state = g.get_state()
+    same, t0 = random_hflip(img, t, 0.0, g)
+    assert same is img and t0 is t and torch.equal(g.get_state(), state)
+    flipped, t1 = random_hflip(img, t, 1.0, g)
+    assert torch.equal(flipped, img.flip(-1)) and t1["boxes"].tolist() == [[2.0, 0.0, 3.0, 2.0]]
+    g1, g2 = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+    picks = [random_hflip(img, t, 0.5, g1)[0] is not img for _ in range(20)]
+    assert picks == [float(torch.rand((), generator=g2)) < 0.5 for _ in range(20)] and 0 < sum(picks) < 20

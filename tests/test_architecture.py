@@ -1,0 +1,114 @@
+"""The import rule of docs/architecture.md, checked on the source (every ``import``, also
+those inside functions): argparse only in ``alp.cli``; nothing imports ``alp.cli``;
+each package imports only the packages below it, and that order has no cycle."""
+from __future__ import annotations
+
+import ast
+from graphlib import CycleError, TopologicalSorter
+from pathlib import Path
+
+import pytest
+
+ALP = Path(__file__).resolve().parent.parent / "alp"
+
+GROUND = {"errors", "protocol", "fileio", "provenance"}
+# Package (or top-level module) -> the alp packages it may import, besides itself.
+# Keep in step with the table in docs/architecture.md.
+ALLOWED: dict[str, set[str]] = {
+    "errors": set(), "protocol": set(), "fileio": set(), "provenance": set(),
+    "config": GROUND,
+    "envs": GROUND | {"config"},
+    "models": GROUND | {"config"},
+    "data": GROUND | {"config", "envs"},
+    "eval": GROUND | {"config", "envs", "data"},
+    "explore": GROUND | {"config", "envs", "eval"},
+    "downstream": GROUND | {"config", "data", "eval", "models"},
+    "rl": GROUND | {"config", "envs", "data", "eval", "explore", "models"},
+    "ssl": GROUND | {"config", "models", "rl", "downstream"},
+    "reproduce": GROUND | {"config", "rl"},
+    "cli": {"errors", "protocol", "fileio", "provenance", "config", "envs", "models", "data", "eval", "explore",
+            "downstream", "rl", "ssl", "reproduce"},
+}
+# The one module outside alp.cli that may import it: a reproduce node runs the `alp`
+# commands of its step in-process (alp.reproduce.node._alp), as a user would type them.
+CLI_IMPORT_EXCEPTIONS = {"alp.reproduce.node"}
+
+
+def imports_of(source: str) -> set[str]:
+    """Every module name an ``import`` or ``from ... import`` names (absolute), at any depth."""
+    out = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+            out.update(f"{node.module}.{a.name}" for a in node.names)  # `from alp import cli`
+    return out
+
+
+def _modules():
+    for path in sorted(ALP.rglob("*.py")):
+        rel = path.relative_to(ALP.parent).with_suffix("")
+        name = ".".join(p for p in rel.parts if p != "__init__")
+        yield name, path, imports_of(path.read_text())
+
+
+def _package(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if parts[0] == "alp" and len(parts) > 1 else None
+
+
+def test_the_scan_sees_imports_inside_functions():
+    src = "def f():\n    import argparse\n    from alp.cli import main\n    from alp import cli\n"
+    found = imports_of(src)
+    assert {"argparse", "alp.cli", "alp.cli.main", "alp.cli"} <= found
+
+
+def test_only_the_cli_package_imports_argparse():
+    bad = [name for name, _, imps in _modules() if "argparse" in imps and _package(name) != "cli"]
+    assert not bad, f"argparse outside alp.cli: {bad}"
+
+
+def test_nothing_imports_the_cli_package():
+    bad = [name for name, _, imps in _modules() if _package(name) != "cli" and name not in CLI_IMPORT_EXCEPTIONS
+           and any(i == "alp.cli" or i.startswith("alp.cli.") for i in imps)]
+    assert not bad, f"library modules import alp.cli: {bad}"
+
+
+def test_every_package_is_in_the_rule():
+    packages = {_package(name) for name, _, _ in _modules()} - {None}
+    assert packages <= set(ALLOWED), f"packages missing from ALLOWED (and docs/architecture.md): {packages - set(ALLOWED)}"
+
+
+def test_packages_import_only_what_the_rule_allows():
+    bad = []
+    for name, _, imps in _modules():
+        pkg = _package(name)
+        if pkg is None or name in CLI_IMPORT_EXCEPTIONS:
+            continue
+        for i in imps:
+            target = _package(i)
+            if target is not None and target != pkg and target not in ALLOWED[pkg]:
+                bad.append(f"{name} imports {i}")
+    assert not bad, "imports against docs/architecture.md's rule:\n" + "\n".join(sorted(set(bad)))
+
+
+def test_the_rule_has_no_cycle():
+    try:
+        order = list(TopologicalSorter(ALLOWED).static_order())
+    except CycleError as e:  # pragma: no cover - the failure message
+        pytest.fail(f"the import rule has a cycle: {e.args[1]}")
+    assert order.index("cli") == len(order) - 1
+    assert order.index("downstream") < order.index("ssl") and order.index("rl") < order.index("ssl")
+
+
+@pytest.mark.parametrize("module, forbidden", [
+    ("alp.downstream", "rl"), ("alp.data", "rl"), ("alp.downstream", "envs"),
+    ("alp.data.coco", "envs"), ("alp.eval.show", "envs"),
+])
+def test_stage2_does_not_reach_into_stage1(module, forbidden):
+    """Stage 2 (datasets, fine-tuning) needs neither the RL code nor, for what it reads,
+    the simulator; the category table comes from alp.protocol."""
+    hits = [f"{name} imports {i}" for name, _, imps in _modules() if name == module or name.startswith(module + ".")
+            for i in imps if _package(i) == forbidden]
+    assert not hits, hits
