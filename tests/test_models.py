@@ -7,7 +7,7 @@ from alp.errors import UserError
 from alp.models.backbone import build_backbone
 from alp.models.heads import CRLHead, IDMHead, augment
 from alp.rl.intrinsic import RNDReward, RewardTrainer
-from alp.rl.trainer import build_networks
+from alp.rl.networks import build_networks
 
 
 def test_idm_head_shapes_and_loss():

@@ -50,14 +50,14 @@ def test_resume_after_a_worker_restart_reproduces_the_run(tmp_path):
         tr.train_update()
         tr.envs.kill_worker(1)
         tr.train_update()  # its first step finds worker 1 dead
-        assert tr.worker_restarts == 1 and tr.restart_log == [(tr.T, 1)]
+        assert tr.episodes.worker_restarts == 1 and tr.episodes.restart_log == [(tr.T, 1)]
         tr.save_checkpoint()
         after = tr.train_update()
     finally:
         tr.close()
     again = Pretrainer(cfg, tmp_path / "run", resume=True, log=False)
     try:
-        assert again.worker_restarts == 1 and again.restart_log == [(again.T, 1)]
+        assert again.episodes.worker_restarts == 1 and again.episodes.restart_log == [(again.T, 1)]
         replayed = again.train_update()
     finally:
         again.close()
@@ -167,12 +167,12 @@ def test_ppo_sf_runs_gru_conv_encoder_on_resized_frames_in_two_env_groups(tmp_pa
     try:
         assert tr.envs.single_observation_space["rgb"].shape == (72, 128, 3)
         assert tr.nets.actor_critic.core_type == "gru" and tr.storage.state.shape == (2, 1, 512)
-        assert len(tr.env_slices) == 2
+        assert len(tr.sampler.env_slices) == 2
         before = {k: v.clone() for k, v in tr.nets.actor_critic.state_dict().items()}
         m = [tr.train_update() for _ in range(2)][-1]
         assert np.isfinite(m["ppo/total_loss"]) and tr.storage.obs.shape[2:] == (72, 128, 3)
         after = tr.nets.actor_critic.state_dict()
         assert any(not torch.equal(before[k], after[k]) for k in before)
-        assert tr.action_log[-1].shape == (32, 2)
+        assert tr.sampler.action_log[-1].shape == (32, 2)
     finally:
         tr.close()

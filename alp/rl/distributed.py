@@ -2,7 +2,9 @@
 
 Every rank steps its own envs and computes gradients on its own rollout; averaging the
 gradients before each optimiser step keeps the weights identical on all ranks (Wijmans
-et al. 2019, without the preemption of stragglers). Backend: gloo on CPU, nccl on GPU.
+et al. 2019, without the preemption of stragglers). Backend: gloo on CPU, nccl on GPU;
+the tensors of a collective live on the backend's device (the gradients and buffers are
+the model's, which is on that device; a flag is made there, see ``collective_device``).
 """
 from __future__ import annotations
 
@@ -78,23 +80,18 @@ def broadcast_module(module: nn.Module, src: int = 0) -> None:
         dist.broadcast(t.data, src)
 
 
+def collective_device() -> torch.device:
+    """Where a tensor made for a collective must live: NCCL reduces CUDA tensors only
+    (this process's GPU), gloo CPU tensors."""
+    if dist.get_backend() == "nccl":
+        return torch.device("cuda", torch.cuda.current_device())
+    return torch.device("cpu")
+
+
 def any_rank(flag: bool) -> bool:
     """True on every rank if ``flag`` is true on any rank (e.g. a stop request)."""
     if not (dist.is_available() and dist.is_initialized()):
         return flag
-    t = torch.tensor([1.0 if flag else 0.0])
+    t = torch.tensor([1.0 if flag else 0.0], device=collective_device())
     dist.all_reduce(t)
     return bool(t.item() > 0)
-
-
-def all_reduce_mean(x: float) -> float:
-    if not (dist.is_available() and dist.is_initialized()):
-        return x
-    t = torch.tensor([float(x)])
-    dist.all_reduce(t)
-    return float(t.item()) / dist.get_world_size()
-
-
-def shutdown() -> None:
-    if dist.is_available() and dist.is_initialized():
-        dist.destroy_process_group()

@@ -41,7 +41,8 @@ def run_config(path: Path) -> dict:
 def policy_from_run(run_dir: Path, cfg: dict, checkpoint: str):
     """The run's ActorCritic: as trained (``final``: ``checkpoint.pt``) or as initialised
     (``start``: the trainer's seeding reproduces its initial weights). None for ``random``."""
-    from alp.rl.trainer import CHECKPOINT, build_networks
+    from alp.rl.checkpoint import CHECKPOINT
+    from alp.rl.networks import build_networks
 
     if cfg["method"]["policy"] in ("random", "map"):  # no network acts (map: see evaluate_policy)
         return None
@@ -64,10 +65,13 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
                     progress: bool = True) -> dict:
     """Run the fixed episodes; returns ``{"mean", "episodes": [{scene, index, coverage}], ...}``
     and keeps the paths for pictures under ``"trajectories"``."""
+    # imported here: the CLI imports this module to build its parser (CHECKPOINTS)
     from alp.data.collect_eval import eval_poses
     from alp.envs.doom_env import make_env
     from alp.envs.scenes import resolve_scenes
     from alp.eval.maps import CoverageTracker
+    from alp.explore.map_explorer import ExplorerPool
+    from alp.rl.sampler import Actor
 
     run_dir = Path(run_dir)
     if checkpoint not in CHECKPOINTS:
@@ -78,16 +82,15 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     cfg = run_config(cfg_path)
     torch.set_num_threads(int(cfg.get("torch_threads") or 1))  # batch-1 steps: more threads only contend
     ac = policy_from_run(run_dir, cfg, checkpoint)
-    explorer = None
+    explorers = None
     if cfg["method"]["policy"] == "map":  # the occupancy-map explorer has no checkpointed weights
-        from alp.explore.map_explorer import FrontierExplorer
-        explorer = FrontierExplorer(cfg.get("explorer"))
+        explorers = ExplorerPool(1, cfg.get("explorer"))
     specs = resolve_scenes(split)
     steps = int(max_steps or cfg["env"]["max_steps"])
-    env = make_env({**cfg["env"], "scenes": split, "labels": explorer is not None, "max_steps": steps})
+    env = make_env({**cfg["env"], "scenes": split, "labels": explorers is not None, "max_steps": steps})
     occupancy = {}  # map explorer: its map of each scene's first episode, for a picture
-    torch.manual_seed(seed)
-    rng = np.random.default_rng(seed)  # the random policy's actions
+    torch.manual_seed(seed)  # the learned policy's action sampling
+    actor = Actor(ac, np.random.default_rng(seed), explorers)  # the rng draws the random policy's actions
     episodes, trajectories = [], {}
     total = len(specs) * episodes_per_scene
     try:
@@ -96,37 +99,15 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
             for s, spec in enumerate(specs):
                 for i, pose in enumerate(eval_poses(spec.name, s, episodes_per_scene, seed)):
                     obs, info = env.reset(options={"scene": spec.name, "pose": pose, "engine_seed": i})
+                    path = run_episode(env, actor, obs, info, steps)
+                    if explorers is not None and i == 0:
+                        occupancy[spec.name] = (explorers.explorers[0].map, path[:, :2])
                     tracker = CoverageTracker(spec.name)
-                    tracker.update(info["pose"])
-                    path = [info["pose"]]
-                    if explorer is not None:
-                        explorer.reset()
-                        explorer.observe(info["depth"], info["pose"])
-                    if ac is not None:
-                        state = ac.initial_state(1)
-                        prev, mask = torch.zeros(1, dtype=torch.long), torch.zeros(1)
-                    for _ in range(steps):
-                        if explorer is not None:
-                            a = explorer.act()
-                        elif ac is None:
-                            a = int(rng.integers(3))
-                        else:
-                            feats = ac.encode(torch.from_numpy(np.ascontiguousarray(obs["rgb"]))[None])
-                            action, _, _, state = ac.act(feats, prev, state, mask)
-                            a = int(action[0])
-                            prev, mask = action + 1, torch.ones(1)
-                        obs, _, term, trunc, info = env.step(a)
-                        tracker.update(info["pose"])
-                        path.append(info["pose"])
-                        if explorer is not None:
-                            explorer.observe(info["depth"], info["pose"], info["blocked"])
-                        if term or trunc:
-                            break
-                    if explorer is not None and i == 0:
-                        occupancy[spec.name] = (explorer.map, np.stack(path)[:, :2])
+                    for p in path:
+                        tracker.update(p)
                     episodes.append({"scene": spec.name, "index": i, "start": [float(v) for v in path[0]],
                                      "coverage": tracker.coverage, "steps": len(path) - 1})
-                    trajectories.setdefault(spec.name, []).append(np.stack(path))
+                    trajectories.setdefault(spec.name, []).append(path)
                     bar.update(1)
     finally:
         env.close()
@@ -135,6 +116,24 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
             "seed": seed, "episodes_per_scene": episodes_per_scene, "max_steps": steps,
             "mean": float(cov.mean()), "sem": float(cov.std(ddof=1) / np.sqrt(len(cov))) if len(cov) > 1 else 0.0,
             "episodes": episodes, "trajectories": trajectories, "occupancy": occupancy}
+
+
+def run_episode(env, actor, obs: dict, info: dict, steps: int) -> np.ndarray:
+    """Act in one env (just reset to ``obs``, ``info``) for up to ``steps`` steps with the
+    trainer's acting convention (``alp.rl.sampler.Actor``); returns the path of poses ``[L, 3]`` (start included)."""
+    path = [info["pose"]]
+    actor.episode_start(0, info.get("depth"), info["pose"])
+    prev, mask, state = actor.first_inputs(1)
+    for _ in range(steps):
+        feats = actor.encode(torch.from_numpy(np.ascontiguousarray(obs["rgb"]))[None])
+        action, _, _, state = actor.act(feats, prev, state, mask, slice(0, 1))
+        obs, _, term, trunc, info = env.step(int(action[0]))
+        path.append(info["pose"])
+        actor.observe(0, info.get("depth"), info["pose"], info.get("blocked"))  # the last frame too (its map)
+        if term or trunc:
+            break
+        prev, mask = actor.next_inputs(action, torch.zeros(1))
+    return np.stack(path)
 
 
 def paired(a: dict, b: dict) -> dict:

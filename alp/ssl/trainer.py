@@ -22,7 +22,8 @@ import yaml
 from alp.config import save_config
 from alp.errors import UserError
 from alp.models.backbone import build_backbone
-from alp.rl.trainer import CHECKPOINT, atomic_save, export_representation
+from alp.rl.checkpoint import CHECKPOINT, atomic_save
+from alp.rl.networks import export_representation
 from alp.ssl.frames import RecordedFrames, frames_dir
 from alp.ssl.objectives import CPC, SimCLR
 

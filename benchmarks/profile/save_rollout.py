@@ -10,7 +10,7 @@ def main():
         s = tr.storage
         torch.save({"storage": {k: getattr(s, k) for k in ("obs", "masks", "prev_actions", "values", "features", "actions", "log_probs", "rewards", "dones", "state")},
                     "models": {k: m.state_dict() for k, m in tr.nets.modules().items()},
-                    "opt": tr.ppo.optimizer.state_dict(), "cfg": cfg}, sys.argv[1])
+                    "opt": tr.learner.ppo.optimizer.state_dict(), "cfg": cfg}, sys.argv[1])
         print("dones", s.dones.sum().item())
     finally:
         tr.close()

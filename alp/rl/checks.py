@@ -1,0 +1,76 @@
+"""Checks of a Stage 1 run before anything starts: config values, run dir, resume.
+
+Everything is checked before anything is created, so a run that cannot start leaves
+no run dir behind (and the corrected command is not refused).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from alp.config import get
+from alp.envs.checks import check_env_config
+from alp.errors import UserError
+from alp.rl.checkpoint import CHECKPOINT, read_checkpoint
+from alp.rl.networks import build_networks
+
+# Keys a resume may change: how the run is shown, how often it saves, how many threads it
+# uses; nothing that the numbers it computes depend on.
+RESUME_MAY_CHANGE = ("log.progress", "log.checkpoint_every", "log.map_every", "torch_threads", "learner_threads")
+
+# (key, kind, minimum) of the values every run needs; kind int or float (a number).
+_NUMBERS = [("seed", int, None), ("num_envs", int, 1), ("env_groups", int, 1), ("total_frames", int, 1),
+            ("torch_threads", int, 0), ("learner_threads", int, 0), ("ppo.num_steps", int, 1),
+            ("ppo.epochs", int, 1), ("ppo.num_minibatches", int, 1), ("ppo.lr", float, 0), ("ppo.clip", float, 0),
+            ("ppo.gamma", float, 0), ("ppo.gae_lambda", float, 0), ("idm.k", int, 1), ("idm.coef", float, 0),
+            ("reward.lr", float, 0), ("collect.images_per_scene", int, 1), ("collect.events", int, 1),
+            ("log.interval", int, 1), ("log.checkpoint_every", int, 0), ("log.map_every", int, 0)]
+
+
+def check_pretrain_config(cfg: dict) -> None:
+    """Raise a one-line UserError for a value no run can use (a wrong type, a count below 1)."""
+    for key, kind, minimum in _NUMBERS:
+        v = get(cfg, key)
+        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (kind is float or float(v).is_integer())
+        what = "an integer" if kind is int else "a number"
+        if not ok or (minimum is not None and v < minimum):
+            bound = "" if minimum is None else f" >= {minimum}"
+            raise UserError(f"{key}={v!r}; valid: {what}{bound}")
+    n, groups = int(cfg["num_envs"]), int(cfg["env_groups"])
+    if n % groups:
+        raise UserError(f"env_groups={groups}; valid: 1, or a divisor of num_envs={n}")
+
+
+def config_changes(old: dict, new: dict, may_change=RESUME_MAY_CHANGE) -> list[str]:
+    """Dotted keys whose values differ between two configs, as ``key: old -> new``."""
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    a, b = flat(old), flat(new)
+    return [f"{k}: {a.get(k)!r} -> {b.get(k)!r}" for k in sorted(set(a) | set(b))
+            if a.get(k) != b.get(k) and k not in may_change]
+
+
+def check_start(cfg: dict, run_dir: Path, resume: bool, ckpt_path: Path, device) -> dict | None:
+    """Check the config, the run dir and (on resume) the checkpoint; create nothing.
+
+    Returns the checkpoint on resume (loaded once, here), else None. ``cfg`` has passed
+    :func:`check_pretrain_config`."""
+    if resume and not ckpt_path.exists():
+        raise UserError(f"--resume: no checkpoint at {ckpt_path}")
+    if not resume and (run_dir / CHECKPOINT).exists():
+        raise UserError(f"run dir {run_dir} already holds a run; pass --resume or pick another --out")
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UserError(f"--out {run_dir} is a file; pick a directory")
+    check_env_config(cfg["env"])
+    build_networks(cfg)  # its own checks (method, core, encoders), before any env starts
+    if not resume:
+        return None
+    ckpt = read_checkpoint(ckpt_path, device)
+    changed = config_changes(ckpt.get("config") or {}, cfg)
+    if changed:
+        raise UserError(f"--resume keeps the run's config; these differ from the checkpoint's: "
+                        f"{', '.join(changed)} (only {', '.join(RESUME_MAY_CHANGE)} may change)")
+    return ckpt

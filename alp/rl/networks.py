@@ -1,0 +1,90 @@
+"""The trainable pieces of a Stage 1 method, built from its config alone (no environment).
+
+``build_networks`` makes the policy (``ActorCritic`` on a backbone), the auxiliary losses
+that train the backbone (IDM, optionally CPC), the intrinsic reward model, and names
+the backbone exported as ``repr.pt``; ``export_representation`` writes that file.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch.nn as nn
+
+from alp.errors import UserError
+from alp.models.backbone import build_backbone
+from alp.models.policy import ActorCritic
+from alp.rl.checkpoint import atomic_save
+from alp.rl.intrinsic import IDMLoss, build_reward_model
+
+NUM_ACTIONS = 3  # the protocol's actions: forward, turn left, turn right
+
+
+@dataclass
+class Networks:
+    actor_critic: ActorCritic
+    aux_losses: dict[str, nn.Module]
+    reward_model: nn.Module | None
+    representation: nn.Module | None  # the backbone exported as repr.pt (None: no repr.pt)
+
+    def modules(self) -> dict[str, nn.Module]:
+        out = {"actor_critic": self.actor_critic}
+        out.update({f"aux_{k}": v for k, v in self.aux_losses.items()})
+        if self.reward_model is not None:
+            out["reward_model"] = self.reward_model
+        return out
+
+
+def build_networks(cfg: dict) -> Networks:
+    """All trainable pieces of a method, from the config alone (no environment needed)."""
+    bcfg = cfg["model"]["backbone"]
+    make_backbone = lambda: build_backbone(bcfg["arch"], bcfg["width"], bcfg["norm"], bcfg["input_pool"])  # noqa
+    method = cfg["method"]
+    if method["policy"] not in ("learned", "random", "map"):
+        raise UserError(f"method.policy {method['policy']!r}; valid: learned, random, map")
+    if cfg["model"]["core"] not in ActorCritic.CORES:
+        raise UserError(f"model.core {cfg['model']['core']!r}; valid: {', '.join(ActorCritic.CORES)}")
+    policy_backbone = make_backbone()
+    ac = ActorCritic(policy_backbone, NUM_ACTIONS, cfg["model"]["hidden_size"], cfg["model"]["action_embed_dim"],
+                     detach_backbone=not method["pg_to_backbone"], core=cfg["model"]["core"])
+    aux: dict[str, nn.Module] = {}
+    icfg = cfg["idm"]
+    if icfg["enabled"]:
+        if icfg["encoder"] not in ("policy", "own"):
+            raise UserError(f"idm.encoder {icfg['encoder']!r}; valid: policy, own")
+        enc = make_backbone() if icfg["encoder"] == "own" else None
+        aux["idm"] = IDMLoss(policy_backbone.features_dim, icfg["k"], NUM_ACTIONS, enc, icfg["proj_hidden"],
+                             icfg["proj_dim"], icfg["pred_hidden"], icfg["max_windows"])
+    ccfg = cfg.get("contrastive")  # contrastive ALP (issue 11): CPC on M_repr beside IDM
+    if ccfg and ccfg.get("type", "none") != "none":
+        if ccfg["type"] != "cpc":
+            raise UserError(f"contrastive.type {ccfg['type']!r}; valid: cpc, none")
+        from alp.rl.contrastive import CPCAuxLoss
+        aux["cpc"] = CPCAuxLoss(policy_backbone.features_dim, ccfg["proj_hidden"], ccfg["proj_dim"],
+                                ccfg["pred_hidden"], ccfg["max_offset"], ccfg["max_anchors"])
+    reward_model = build_reward_model(cfg["reward"], policy_backbone.features_dim, make_backbone, policy_backbone)
+    rep = method["representation"]
+    if rep == "none":  # map_explorer: no representation is learned, downstream starts from scratch/ImageNet
+        representation = None
+    elif rep == "policy":
+        representation = policy_backbone
+    elif rep == "reward":
+        if reward_model is None or getattr(reward_model, "encoder", None) is None:
+            raise UserError("method.representation=reward needs reward.encoder=own")
+        representation = reward_model.encoder
+    elif rep == "idm":
+        if "idm" not in aux or aux["idm"].encoder is None:
+            raise UserError("method.representation=idm needs idm.enabled=true and idm.encoder=own")
+        representation = aux["idm"].encoder
+    else:
+        raise UserError(f"method.representation {rep!r}; valid: policy, reward, idm, none")
+    return Networks(ac, aux, reward_model, representation)
+
+
+def export_representation(net: nn.Module, cfg: dict, path: Path, extra: dict | None = None) -> None:
+    """``repr.pt``: torchvision-compatible ``state_dict`` plus arch/width metadata."""
+    b = cfg["model"]["backbone"]
+    blob = {"state_dict": net.export_state_dict(), "arch": b["arch"], "width": b["width"], "norm": b["norm"],
+            "input_pool": b["input_pool"], "method": cfg.get("name"), "scale": cfg.get("scale")}
+    blob.update(extra or {})
+    atomic_save(blob, path)
