@@ -50,7 +50,8 @@ def test_gloo_two_ranks_agree_on_flags_weights_buffers_and_gradients(tmp_path):
     assert r0["any_one"] and r1["any_one"], "a flag set on rank 1 only is seen on both"
     assert not r0["any_none"] and not r1["any_none"]
     assert torch.equal(r0["weight"], r1["weight"]), "broadcast gives every rank rank 0's weights"
-    assert torch.equal(r0["running_mean"], torch.full((2,), 0.5)) and torch.equal(r1["running_mean"], r0["running_mean"])
+    assert torch.equal(r0["running_mean"], torch.full((2,), 0.5))
+    assert torch.equal(r1["running_mean"], r0["running_mean"])
     for g0, g1 in zip(r0["grads"][:-1], r1["grads"][:-1]):
         assert torch.equal(g0, torch.full_like(g0, 1.5)) and torch.equal(g0, g1)
     assert torch.equal(r0["grads"][-1], torch.zeros(2))

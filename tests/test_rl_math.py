@@ -126,3 +126,19 @@ def test_reward_normalizer_modes_known_answers():
     rets = torch.tensor([1.0, 2.5, 4.25, 6.125])
     by_returns = RewardNormalizer(1, gamma=0.5, mode="returns")(r)
     assert torch.allclose(by_returns, r / rets.std(unbiased=False), rtol=1e-3)
+
+
+def test_acting_convention_of_the_sampler_known_answers():
+    """alp.rl.sampler.Actor, which both the trainer and eval-policy act through: previous
+    action a+1 and mask 1 inside an episode, 0 and 0 at its first frame; a random policy
+    draws from its generator (uniform log-prob), one value per env."""
+    from alp.rl.sampler import Actor
+
+    prev, masks = Actor.next_inputs(torch.tensor([0, 2, 1]), torch.tensor([0.0, 1.0, 0.0]))
+    assert prev.tolist() == [1, 0, 2] and masks.tolist() == [1.0, 0.0, 1.0]
+    actor = Actor(None, np.random.default_rng(3))
+    p0, m0, state = actor.first_inputs(4)
+    assert p0.tolist() == [0] * 4 and m0.tolist() == [0.0] * 4 and state is None
+    a, logp, v, _ = actor.act(None, p0, state, m0, slice(0, 4))
+    assert a.tolist() == np.random.default_rng(3).integers(3, size=4).tolist()
+    assert torch.allclose(logp, torch.full((4,), -np.log(3.0))) and v.tolist() == [0.0] * 4

@@ -35,7 +35,8 @@ class Learner:
             self.reward_trainer = RewardTrainer(nets.reward_model, r["lr"], r["epochs"], r["num_minibatches"], None,
                                                 grad_hook)
         norm = cfg["ppo"]["normalize_rewards"]
-        self.normalizer = RewardNormalizer(num_envs, cfg["ppo"]["gamma"], mode=norm if isinstance(norm, str) else "returns")
+        self.normalizer = RewardNormalizer(num_envs, cfg["ppo"]["gamma"],
+                                           mode=norm if isinstance(norm, str) else "returns")
 
     def update(self, s: RolloutStorage, state: torch.Tensor, frac: float, timing: dict) -> dict[str, float]:
         """One update from the filled storage ``s`` (``state``: the recurrent state after its

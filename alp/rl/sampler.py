@@ -101,7 +101,10 @@ class Sampler:
     def reset(self) -> dict:
         """Reset every env (the workers were seeded at start) and start its episode; returns obs."""
         obs, infos = self.envs.reset()
-        self._observe(infos, np.ones(self.num_envs, bool), 0, 0, 0, starts_only=True)
+        everyone = np.ones(self.num_envs, bool)
+        self.episodes.track_ids(infos)
+        self.episodes.start(infos, everyone)
+        self._feed_explorers(infos, everyone, 0)
         return obs
 
     def set_first_obs(self, obs: dict) -> None:
@@ -178,18 +181,19 @@ class Sampler:
         timing["act"] += time.perf_counter() - t1
 
     def _observe(self, infos: dict, dones: np.ndarray, offset: int, step_index: int, update: int,
-                 replaying: bool = False, starts_only: bool = False) -> None:
-        """Episode bookkeeping and the explorers' view of a vector step of the envs
-        ``offset ..`` (``starts_only``: the first frames after a reset)."""
+                 replaying: bool = False) -> None:
+        """Episode bookkeeping of vector step ``step_index`` for the envs ``offset ..``."""
         self.episodes.track_ids(infos, slice(offset, offset + len(dones)))
-        if starts_only:
-            self.episodes.start(infos, dones, offset)
-        else:
-            self.episodes.observe(infos, dones, offset, step_index, update, replaying)
+        self.episodes.observe(infos, dones, offset, step_index, update, replaying)
+        self._feed_explorers(infos, dones, offset)
+
+    def _feed_explorers(self, infos: dict, starts: np.ndarray, offset: int) -> None:
+        """Show the map explorers the new frames of the envs ``offset ..``: a first frame
+        where ``starts`` (an episode began), else the next frame of the running episode."""
         if self.actor.explorers is None:
-            return  # the others need no depth: do not make the workers decode it
-        for j in range(len(dones)):
-            if starts_only or dones[j]:
+            return  # the other policies need no depth: do not make the workers decode it
+        for j in range(len(starts)):
+            if starts[j]:
                 self.actor.episode_start(offset + j, infos["depth"][j], infos["pose"][j])
             else:
                 self.actor.observe(offset + j, infos["depth"][j], infos["pose"][j], infos["blocked"][j])

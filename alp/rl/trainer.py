@@ -27,9 +27,9 @@ import numpy as np
 import torch
 
 from alp.config import save_config
+from alp.data.frame_store import FrameStore
 from alp.envs import make_vector_env
 from alp.envs.scenes import resolve_scenes
-from alp.errors import UserError
 from alp.explore.map_explorer import ExplorerPool
 from alp.provenance import code_version
 from alp.rl import distributed as ddp
@@ -114,17 +114,16 @@ class Pretrainer:
                                        {"method": cfg.get("name"), "scale": cfg.get("scale"), "stage": "pretrain"})
         self._stop = False
         self.history: list[dict] = []  # per-update metrics (tests, benchmarks)
-        self.code_version = code_version()  # saved in checkpoints and repr.pt
+        self.code_version = code_version()  # saved in checkpoints (repr.pt gets the one at its export)
         obs = self.sampler.reset()  # the workers were seeded with env_seed + i
         if resume:
             restore(self, ckpt, obs)
         else:
             self.sampler.set_first_obs(obs)
         if cfg["record_frames"]["enabled"] and self.is_main:
-            from alp.data.frame_store import FrameStore
             self.sampler.frame_store = FrameStore(self.run_dir / "frames", cfg["record_frames"]["chunk_size"],
                                                   (ckpt.get("frame_chunks") or 0) if resume else None)
-        self.log = RunLog(self.run_dir, cfg, self.log_enabled, self.frames if resume else None)
+        self.runlog = RunLog(self.run_dir, cfg, self.log_enabled, self.frames if resume else None)
 
     def _build_learning(self, seed: int) -> None:
         """Seed the RNGs, build the networks (the same on every rank) and the learner."""
@@ -172,7 +171,7 @@ class Pretrainer:
             metrics["episode/coverage"] = float(np.mean([e["coverage"] for e in finished]))
             metrics["episode/length"] = float(np.mean([e["length"] for e in finished]))
             metrics["episode/count"] = len(finished)
-            self.log.episodes(finished, self.update, self.frames)  # one line each, to pair runs by env and scene
+            self.runlog.episodes(finished, self.update, self.frames)  # one line each, to pair runs by env and scene
         metrics["env/worker_restarts"] = self.episodes.worker_restarts
         metrics["update"] = self.update
         return metrics
@@ -194,7 +193,7 @@ class Pretrainer:
                     old[sig] = signal.signal(sig, self._on_signal)
                 except ValueError:  # not the main thread
                     pass
-        bar = self.log.progress(self.num_updates, self.update)
+        bar = self.runlog.progress(self.num_updates, self.update)
         try:
             while self.update < stop_at:
                 collected = self._collects(self.update)  # a collection is checkpointed at once
@@ -205,7 +204,7 @@ class Pretrainer:
                           f"({checkpoint_path(self.run_dir, self.rank)}) is kept", flush=True)
                     return 3
                 self.history.append(m)
-                self.log.scalars(m, self.update, self.frames, self.episodes.last_trajectories)
+                self.runlog.scalars(m, self.update, self.frames, self.episodes.last_trajectories)
                 RunLog.advance(bar, m)
                 every = int(self.cfg["log"]["checkpoint_every"])
                 if (every and self.update % every == 0) or collected:
@@ -251,7 +250,7 @@ class Pretrainer:
         try:
             self.envs.close()
         finally:
-            self.log.close()
+            self.runlog.close()
 
 
 def pretrain(cfg: dict, run_dir: str | os.PathLike, resume: bool = False, max_updates: int | None = None,
