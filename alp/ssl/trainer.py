@@ -23,7 +23,8 @@ from alp.config import save_config
 from alp.errors import UserError
 from alp.fileio import atomic_torch_save, atomic_write_text
 from alp.models.backbone import build_backbone
-from alp.rl.trainer import CHECKPOINT, export_representation
+from alp.rl.checkpoint import CHECKPOINT
+from alp.rl.networks import export_representation
 from alp.ssl.frames import RecordedFrames, frames_dir
 from alp.ssl.objectives import CPC, SimCLR
 
