@@ -26,9 +26,9 @@ from typing import Any, Iterable
 import yaml
 
 from alp.errors import UserError
+from alp.protocol import SCALES  # noqa: F401  (re-exported: the protocol's scales live in one place)
 
 CONFIG_DIR = Path(__file__).parent / "configs"
-SCALES = ("smoke", "cpu", "paper")
 
 
 class ConfigError(UserError):
@@ -212,12 +212,9 @@ def _fields_at(schema, loc) -> list[str]:
 
 def save_config(cfg: dict, path: str | os.PathLike) -> None:
     """Write the resolved config atomically as YAML."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w") as f:
-        yaml.safe_dump(cfg, f, sort_keys=False)
-    os.replace(tmp, path)
+    from alp.fileio import atomic_write_text
+
+    atomic_write_text(path, yaml.safe_dump(cfg, sort_keys=False))
 
 
 def get(cfg: dict, dotted: str, default: Any = None) -> Any:

@@ -9,7 +9,6 @@ uninterrupted one would.
 """
 from __future__ import annotations
 
-import os
 import random
 import time
 from pathlib import Path
@@ -19,6 +18,7 @@ import numpy as np
 import torch
 
 from alp.errors import UserError
+from alp.fileio import atomic_torch_save
 
 if TYPE_CHECKING:  # the trainer imports this module; only its type is needed here
     from alp.rl.trainer import Pretrainer
@@ -28,10 +28,7 @@ CHECKPOINT = "checkpoint.pt"
 
 def atomic_save(obj, path: Path) -> None:
     """``torch.save`` to a temporary file, then rename: a crash leaves the old file or the new one."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    atomic_torch_save(obj, path, mkdir=False)
 
 
 def checkpoint_path(run_dir: Path, rank: int) -> Path:

@@ -15,9 +15,8 @@ from alp.errors import UserError
 from alp.models.backbone import build_backbone
 from alp.models.policy import ActorCritic
 from alp.rl.checkpoint import atomic_save
+from alp.protocol import NUM_ACTIONS  # forward, turn left, turn right
 from alp.rl.intrinsic import IDMLoss, build_reward_model
-
-NUM_ACTIONS = 3  # the protocol's actions: forward, turn left, turn right
 
 
 @dataclass
