@@ -214,7 +214,7 @@ def save_config(cfg: dict, path: str | os.PathLike) -> None:
     """Write the resolved config atomically as YAML."""
     from alp.fileio import atomic_write_text
 
-    atomic_write_text(path, yaml.safe_dump(cfg, sort_keys=False))
+    atomic_write_text(path, yaml.safe_dump(cfg, sort_keys=False), mkdir=True)
 
 
 def get(cfg: dict, dotted: str, default: Any = None) -> Any:

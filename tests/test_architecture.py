@@ -16,7 +16,8 @@ GROUND = {"errors", "protocol", "fileio", "provenance"}
 # Keep in step with the table in docs/architecture.md.
 ALLOWED: dict[str, set[str]] = {
     "errors": set(), "protocol": set(), "fileio": set(), "provenance": set(),
-    "config": GROUND,
+    "config_schema": GROUND,  # the typed keys alp.config checks every loaded config against
+    "config": GROUND | {"config_schema"},
     "envs": GROUND | {"config"},
     "models": GROUND | {"config"},
     "data": GROUND | {"config", "envs"},

@@ -268,6 +268,9 @@ def fit_options(tc: dict, train, collate: Callable) -> dict:
             "clip_grad": float(tc["clip_grad"])}
 
 
+# Longer than 80 lines on purpose: everything an exact resume must capture (step, epoch and
+# batch position, RNG, best score, last good step) lives in this one scope, shared by its
+# three closures (checkpoint, model, validation), instead of a state object passed around.
 def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: Callable, batches: Callable,
         *, run_dir: str | os.PathLike, config: dict, max_steps: int, device: torch.device,
         validate_fn: Callable[[nn.Module], dict] | None = None, score_key: str = "score",

@@ -290,6 +290,9 @@ class MapGeometry:
                         return True
         return False
 
+    # Longer than 80 lines on purpose: one increment loop whose state (position, tracked
+    # sector, floor, teleport) changes together at each crossed line, mirroring the engine's
+    # own move; split into helpers, that state would travel through every call of the hot path.
     def move(self, x: float, y: float, heading_deg: float, distance: float, sector: int | None = None,
              step: float = 4.0) -> tuple[float, float, bool]:
         """Slide-free straight move: returns (x', y', blocked).
