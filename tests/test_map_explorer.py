@@ -67,6 +67,6 @@ def test_pretrain_collects_a_dataset_and_resumes_exactly(tmp_path):
     _, first = pretrain(load_config("map_explorer", "smoke", over), tmp_path / "split", max_updates=2, log=False)
     _, second = pretrain(load_config("map_explorer", "smoke", over), tmp_path / "split", resume=True, log=False)
     assert second.update == full.update == 4
-    np.testing.assert_array_equal(np.concatenate(full.action_log), np.concatenate(second.action_log))
-    moves = np.concatenate(full.action_log)
+    np.testing.assert_array_equal(np.concatenate(full.sampler.action_log), np.concatenate(second.sampler.action_log))
+    moves = np.concatenate(full.sampler.action_log)
     assert 0.2 < np.mean(moves == 0) < 0.95  # it walks and turns, not one action only
