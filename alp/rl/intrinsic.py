@@ -44,25 +44,44 @@ class RunningMeanStd:
 
 
 class RewardNormalizer:
-    """Divide rewards by a running standard deviation.
+    """Divide rewards by a running standard deviation (``centered``: after subtracting the rollout mean).
 
     ``mode="returns"``: of the discounted sum of past rewards (RND, Burda et al.; CleanRL).
     ``mode="rewards"``: of the past rewards themselves (the paper's wording, appendix A).
+    ``mode="centered"``: ``(r - m) / s`` with m the rollout's mean reward and s the running
+    std of the centred rewards (CRL).
     With returns, the running variance keeps the early ramp of the discounted sum, so as
     the novelty falls the normalised rewards shrink towards the entropy bonus's scale
     (seen at cpu scale: 0.024 -> 0.002 per step while entropy stayed at ln 3).
+
+    Why CRL needs ``centered``: its reward 1 - sim(view 1, view 2) is positive on every frame
+    with a spread about half its mean, so divided by its std it is ~2 per step on every
+    frame (RND's error: 0.1-0.5). Advantages are not normalised (DD-PPO) and the clipped
+    value loss lets V rise only ~1 per update towards the ~200 this offset is worth, so for
+    the whole cpu-scale run every action's advantage is ~+23 +- 10 while the actions differ by
+    < 1 (measured, docs/stage1.md): the policy-gradient noise is ~100x the entropy bonus
+    and the policy collapses to one action (turning on the spot). Episodes have a fixed
+    length (no deaths), so subtracting a constant leaves the best policy unchanged. The
+    rollout's own mean, not a running one: the reward rises several-fold while the encoder
+    learns the augmentations, and a running mean lags that rise (at smoke scale it left
+    +0.3..+1.0 per step).
     """
 
+    MODES = ("returns", "rewards", "centered")
+
     def __init__(self, num_envs: int, gamma: float = 0.99, mode: str = "returns"):
-        if mode not in ("returns", "rewards"):
-            raise ValueError(f"unknown reward normalisation {mode!r}; valid: returns, rewards")
+        if mode not in self.MODES:
+            from alp.errors import UserError
+            raise UserError(f"ppo.normalize_rewards={mode!r}; valid: {', '.join(self.MODES)}, false")
         self.gamma, self.mode = gamma, mode
         self.discounted = torch.zeros(num_envs, dtype=torch.float64)
         self.rms = RunningMeanStd()
 
     def __call__(self, rewards: torch.Tensor) -> torch.Tensor:
         """``[T, N]`` raw rewards -> normalised ``[T, N]`` (the filter runs across episodes)."""
-        if self.mode == "rewards":
+        if self.mode == "centered":
+            rewards = rewards - rewards.mean()
+        if self.mode in ("rewards", "centered"):
             self.rms.update(rewards.double())
         else:
             rets = []

@@ -1,0 +1,71 @@
+"""CRL's reward normalisation (issue 11): centred, so the policy is not swamped by its offset."""
+import numpy as np
+import pytest
+import torch
+
+from alp.config import load_config
+from alp.errors import UserError
+from alp.rl.intrinsic import RewardNormalizer
+
+
+def test_centered_normalizer_known_answer():
+    norm = RewardNormalizer(2, mode="centered")
+    a = torch.tensor([[1.0, 2.0], [3.0, 4.0]])
+    b = torch.tensor([[5.0, 7.0], [9.0, 11.0]])
+    out_a = norm(a)
+    torch.testing.assert_close(out_a, (a - 2.5) / a.std(unbiased=False), rtol=1e-3, atol=1e-4)
+    out_b = norm(b)  # b's own mean; the std of all 8 centred rewards seen so far
+    pooled = torch.cat([(a - a.mean()).flatten(), (b - b.mean()).flatten()])
+    torch.testing.assert_close(out_b, (b - 8.0) / pooled.std(unbiased=False), rtol=1e-3, atol=1e-4)
+    assert abs(out_b.mean().item()) < 1e-6
+
+
+def test_unknown_normalisation_is_a_user_error():
+    with pytest.raises(UserError, match="ppo.normalize_rewards='centred'; valid: returns, rewards, centered"):
+        RewardNormalizer(1, mode="centred")
+
+
+@pytest.mark.parametrize("name", ["crl", "crl_alp"])
+def test_crl_configs_centre_a_fake_offset_reward(name):
+    """A fake stream shaped like CRL's reward (1 - sim: ~0.15 +- 0.07 on every frame, measured
+    at cpu scale) comes out of the configured normaliser with mean ~0; the paper's std-only
+    normalisation (still RND's) leaves an offset of ~2 per step on every frame."""
+    g = torch.Generator().manual_seed(0)
+    stream = [0.15 + 0.07 * torch.randn(64, 8, generator=g) for _ in range(20)]
+    cfg = load_config(name, "smoke")
+    norm = RewardNormalizer(8, cfg["ppo"]["gamma"], mode=cfg["ppo"]["normalize_rewards"])
+    std_only = RewardNormalizer(8, cfg["ppo"]["gamma"], mode="rewards")
+    late = [(norm(r).mean().item(), std_only(r).mean().item()) for r in stream][5:]
+    assert abs(np.mean([c for c, _ in late])) < 0.1
+    assert np.mean([s for _, s in late]) > 1.5
+    for rnd in ("rnd", "rnd_alp"):  # RND keeps the paper's normalisation
+        assert load_config(rnd, "smoke")["ppo"]["normalize_rewards"] == "rewards"
+
+
+def test_crl_smoke_rewards_are_centred_on_real_frames(tmp_path):
+    """crl at smoke scale on the real simulator: the rewards PPO sees average 0 in every
+    update, where the std-only normalisation of the same raw rewards (the old crl default)
+    averages > 0.5 (measured 0.6-2.1 per update)."""
+    from alp.rl.trainer import Pretrainer
+
+    cfg = load_config("crl", "smoke", ["log.progress=false", "collect.enabled=false"])
+    tr = Pretrainer(cfg, tmp_path / "crl", log=False)
+    raws = []
+    compute = tr.reward_trainer.rewards
+
+    def keep_raw(frames, feats, chunk=256):
+        raw, cache = compute(frames, feats, chunk)
+        raws.append(raw.clone())
+        return raw, cache
+
+    tr.reward_trainer.rewards = keep_raw
+    try:
+        assert tr.train() == 0
+    finally:
+        tr.close()
+    seen = [m["reward/intrinsic"] for m in tr.history]
+    std_only = RewardNormalizer(cfg["num_envs"], mode="rewards")
+    old = [std_only(r.view(-1, cfg["num_envs"])).mean().item() for r in raws]
+    assert len(seen) == len(old) == 8
+    assert np.mean(old) > 0.5, old
+    assert max(abs(x) for x in seen) < 1e-3, seen
