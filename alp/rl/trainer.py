@@ -632,6 +632,11 @@ class Pretrainer:
                 rewards = torch.zeros(self.T, self.num_envs, device=self.device)
             s.rewards.copy_(rewards)
             advantages, returns = gae(s.rewards, s.values, s.dones, cfg["ppo"]["gamma"], cfg["ppo"]["gae_lambda"])
+            # a policy that collapses to one action shows here first (issue 11: CRL's spin)
+            metrics["policy/advantage_mean"] = float(advantages.mean())
+            metrics["policy/advantage_std"] = float(advantages.std())
+            for a in range(NUM_ACTIONS):
+                metrics[f"policy/action_share_{a}"] = float((s.actions == a).float().mean())
             t1 = time.perf_counter()
             pcfg = cfg["ppo"]
             lr = pcfg["lr"] * (1 - frac if pcfg["lr_anneal"] else 1.0)
