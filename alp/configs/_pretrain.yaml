@@ -33,7 +33,7 @@ ppo:
   value_coef: 0.5
   max_grad_norm: 0.5
   clip_value_loss: true
-  normalize_rewards: rewards  # divide by the running std of: rewards (past rewards, as the paper) | returns (discounted, RND) | false
+  normalize_rewards: rewards  # divide by the running std of: rewards (past rewards, as the paper) | returns (discounted, RND) | centered (rollout mean subtracted first; crl*) | false
 idm:
   enabled: false
   k: 8                  # actions predicted from k+1 frames
