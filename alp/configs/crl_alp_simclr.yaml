@@ -5,4 +5,3 @@ base: _pretrain
 method: {policy: learned, pg_to_backbone: true, representation: policy}
 idm: {enabled: true, encoder: policy, k: 1}
 reward: {type: crl, encoder: momentum, momentum: 0.95, crl_hidden: 256, crl_out: 128}
-ppo: {normalize_rewards: centered}  # the CRL reward, centred as in crl.yaml (issue 11)
