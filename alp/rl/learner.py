@@ -10,6 +10,7 @@ import time
 
 import torch
 
+from alp.protocol import NUM_ACTIONS
 from alp.rl import distributed as ddp
 from alp.rl.intrinsic import RewardNormalizer, RewardTrainer
 from alp.rl.networks import Networks
@@ -60,6 +61,11 @@ class Learner:
             rewards = torch.zeros(T, N, device=self.device)
         s.rewards.copy_(rewards)
         advantages, returns = gae(s.rewards, s.values, s.dones, pcfg["gamma"], pcfg["gae_lambda"])
+        # a policy that collapses to one action shows here first (issue 11: CRL's spin)
+        metrics["policy/advantage_mean"] = float(advantages.mean())
+        metrics["policy/advantage_std"] = float(advantages.std())
+        for a in range(NUM_ACTIONS):
+            metrics[f"policy/action_share_{a}"] = float((s.actions == a).float().mean())
         t1 = time.perf_counter()
         lr = pcfg["lr"] * (1 - frac if pcfg["lr_anneal"] else 1.0)
         clip = pcfg["clip"] * (1 - frac if pcfg["clip_anneal"] else 1.0)
