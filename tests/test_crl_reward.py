@@ -51,14 +51,14 @@ def test_crl_smoke_rewards_are_centred_on_real_frames(tmp_path):
     cfg = load_config("crl", "smoke", ["log.progress=false", "collect.enabled=false"])
     tr = Pretrainer(cfg, tmp_path / "crl", log=False)
     raws = []
-    compute = tr.reward_trainer.rewards
+    compute = tr.learner.reward_trainer.rewards
 
     def keep_raw(frames, feats, chunk=256):
         raw, cache = compute(frames, feats, chunk)
         raws.append(raw.clone())
         return raw, cache
 
-    tr.reward_trainer.rewards = keep_raw
+    tr.learner.reward_trainer.rewards = keep_raw
     try:
         assert tr.train() == 0
     finally:
