@@ -238,7 +238,7 @@ class PPO(Section):
     value_coef: Float(ge=0)
     max_grad_norm: Float(gt=0)
     clip_value_loss: Bool
-    normalize_rewards: Choice("rewards", "returns", False)
+    normalize_rewards: Choice("rewards", "returns", "centered", False)
 
 
 class IDM(Section):
