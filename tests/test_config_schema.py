@@ -20,7 +20,7 @@ def _error(name: str, *overrides: str, scale: str = "smoke") -> str:
     ("rnd_alp", "collect.enabled=1", "collect.enabled=1; valid: true or false"),
     ("rnd_alp", "model.core=rnn", "model.core='rnn'; valid: one of lstm, gru"),
     ("rnd_alp", "model.backbone.arch=resnet101", "valid: one of resnet18, resnet34, resnet50, vit_b_16, sf_conv"),
-    ("rnd_alp", "ppo.normalize_rewards=0", "valid: one of rewards, returns, false"),  # 0 is not false
+    ("rnd_alp", "ppo.normalize_rewards=0", "valid: one of rewards, returns, centered, false"),  # 0 is not false
     ("rnd_alp", "ppo.gamma=1.5", "ppo.gamma=1.5; valid: a number >= 0 and <= 1"),
     ("rnd_alp", "device=gpu", "device='gpu'; valid: auto, cpu, cuda or cuda:N"),
     ("rnd_alp", "env.resolution=big", "env.resolution='big'; valid: WxH"),
