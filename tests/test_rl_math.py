@@ -142,3 +142,26 @@ def test_acting_convention_of_the_sampler_known_answers():
     a, logp, v, _ = actor.act(None, p0, state, m0, slice(0, 4))
     assert a.tolist() == np.random.default_rng(3).integers(3, size=4).tolist()
     assert torch.allclose(logp, torch.full((4,), -np.log(3.0))) and v.tolist() == [0.0] * 4
+
+
+@pytest.mark.parametrize("anneal", [True, False])
+def test_ppo_owns_its_linear_lr_and_clip_schedule(anneal):
+    """Known answers: lr and clip fall linearly to 0 over the run when annealed (DD-PPO), and
+    the optimiser's lr follows; with annealing off both stay at their start values."""
+    import torch.nn as nn
+
+    from alp.config import load_config
+    from alp.models.policy import ActorCritic
+    from alp.rl.ppo import PPO
+
+    class Feat(nn.Module):
+        features_dim = 4
+
+    cfg = load_config("rnd_alp", "smoke", [f"ppo.lr_anneal={str(anneal).lower()}",
+                                           f"ppo.clip_anneal={str(anneal).lower()}"])["ppo"]
+    ppo = PPO.from_config(cfg, ActorCritic(Feat(), hidden_size=8, action_embed_dim=2), {}, {})
+    for frac in (0.0, 0.25, 0.5):
+        lr, clip = ppo.set_progress(frac)
+        keep = 1 - frac if anneal else 1.0
+        assert lr == pytest.approx(cfg["lr"] * keep) and clip == pytest.approx(cfg["clip"] * keep)
+        assert {g["lr"] for g in ppo.optimizer.param_groups} == {lr}

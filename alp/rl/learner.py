@@ -67,10 +67,7 @@ class Learner:
         for a in range(NUM_ACTIONS):
             metrics[f"policy/action_share_{a}"] = float((s.actions == a).float().mean())
         t1 = time.perf_counter()
-        lr = pcfg["lr"] * (1 - frac if pcfg["lr_anneal"] else 1.0)
-        clip = pcfg["clip"] * (1 - frac if pcfg["clip_anneal"] else 1.0)
-        for g in self.ppo.optimizer.param_groups:
-            g["lr"] = lr
+        lr, clip = self.ppo.set_progress(frac)
         metrics.update(self.ppo.update(s, advantages, returns, clip))
         metrics["ppo/lr"], metrics["ppo/clip"] = lr, clip
         if self.reward_trainer is not None:

@@ -54,13 +54,30 @@ class PPO:
         self.optimizer = torch.optim.Adam(self.params, lr=lr, eps=eps, **fused)
         self.grad_hook = grad_hook  # DD-PPO: all-reduce gradients across ranks
 
+        # The schedule's start values; ``set_progress`` anneals them (see there).
+        self.lr0, self.clip0 = lr, 0.1
+        self.lr_anneal, self.clip_anneal = False, False
+
     @classmethod
     def from_config(cls, cfg: dict, actor_critic, aux_losses, aux_coefs, grad_hook=None,
                     legacy_update: bool = False) -> "PPO":
-        return cls(actor_critic, aux_losses, aux_coefs, lr=cfg["lr"], eps=cfg["eps"], epochs=cfg["epochs"],
-                   num_minibatches=cfg["num_minibatches"], value_coef=cfg["value_coef"],
-                   entropy_coef=cfg["entropy_coef"], max_grad_norm=cfg["max_grad_norm"],
-                   clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook, legacy_update=legacy_update)
+        ppo = cls(actor_critic, aux_losses, aux_coefs, lr=cfg["lr"], eps=cfg["eps"], epochs=cfg["epochs"],
+                  num_minibatches=cfg["num_minibatches"], value_coef=cfg["value_coef"],
+                  entropy_coef=cfg["entropy_coef"], max_grad_norm=cfg["max_grad_norm"],
+                  clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook, legacy_update=legacy_update)
+        ppo.clip0, ppo.lr_anneal, ppo.clip_anneal = cfg["clip"], cfg["lr_anneal"], cfg["clip_anneal"]
+        return ppo
+
+    def set_progress(self, frac: float) -> tuple[float, float]:
+        """PPO's own schedule: lr and clip linearly annealed to 0 over the run (DD-PPO), where
+        ``frac`` in [0, 1) is the share of updates done. Sets the optimiser's lr; returns
+        ``(lr, clip)`` for :meth:`update`. A pure function of ``frac``: the checkpoint's update
+        count and config restore it exactly, and a resume may not change them."""
+        lr = self.lr0 * (1 - frac if self.lr_anneal else 1.0)
+        clip = self.clip0 * (1 - frac if self.clip_anneal else 1.0)
+        for g in self.optimizer.param_groups:
+            g["lr"] = lr
+        return lr, clip
 
     def minibatch_loss(self, batch: dict, clip: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         ac = self.actor_critic
