@@ -297,8 +297,7 @@ def timing_section(res: Results) -> list[str]:
                  f"{sum(sum(v) for v in cpu.values()):.0f} |")
     cores = {c for _, _, c, _ in machines if c}
     if cpu and len(cores) == 1 and res.plan.get("seeds"):
-        per_seed = sum(sum(v) for v in cpu.values()) / max(len({n.rsplit('/s', 1)[-1].split('/')[0]
-                                                                 for n in res.nodes if '/s' in n}), 1)
+        per_seed = sum(sum(v) for v in cpu.values()) / res.plan["seeds"]
         lines += ["", f"CPU time per seed: {per_seed / 60:.0f} min, i.e. at least {per_seed / 60 / min(cores):.0f} "
                       f"min of wall time with all {min(cores)} cores busy (wall times above include waiting for "
                       "cores shared with other jobs)."]
