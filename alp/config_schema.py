@@ -252,6 +252,27 @@ class IDM(Section):
     max_windows: Int(ge=0)
 
 
+def _crop_share_item(x):
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not 0 < x <= 1:
+        raise ValueError(x)
+    return float(x)
+
+
+class Views(Section):
+    """CRL's two views of a frame (``alp.models.heads.augment``); absent: its defaults."""
+    crop_scale: ListOf(_crop_share_item, 2, "[low, high], shares of the frame's area in (0, 1]") = [0.08, 1.0]
+    saturation: Float(ge=0, le=1) = 0.8   # the saturation-only jitter, used while jitter is 0
+    jitter: Float(ge=0) = 0.0             # SimCLR colour-jitter strength (the original CRL: 1.2)
+    jitter_p: Prob = 0.8
+    greyscale: Prob = 0.0                 # probability of a grey view (the original CRL: 0.2)
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.crop_scale[0] > self.crop_scale[1]:
+            raise _rule(f"reward.views.crop_scale={self.crop_scale}; valid: low <= high")
+        return self
+
+
 class Reward(Section):
     type: Choice("rnd", "crl", "none")
     encoder: Choice("policy", "shared", "own", "momentum")
@@ -264,6 +285,9 @@ class Reward(Section):
     crl_out: Count
     temperature: Float(gt=0)
     momentum: Float(ge=0, lt=1, null=True) = None  # encoder=momentum only; unset: alp.rl.intrinsic's default
+    # Optional (not in _pretrain.yaml) so that the configs without it keep their grid cache keys;
+    # a child config adds it (crl_original.yaml).
+    views: Optional[Views] = None
 
     @model_validator(mode="after")
     def _shared_is_crl_only(self):

@@ -3,9 +3,12 @@ import numpy as np
 import pytest
 import torch
 
-from alp.config import load_config
+from alp.config import ConfigError, load_config
 from alp.errors import UserError
-from alp.rl.intrinsic import RewardNormalizer
+from alp.models.heads import augment
+from alp.rl.intrinsic import RewardNormalizer, build_reward_model
+
+KNOWN_DEFAULT_VIEW_SUM = 144.9382781982422  # augment(_image_batch(), seed 0) at commit 3e5a2c8
 
 
 def test_centered_normalizer_known_answer():
@@ -69,3 +72,41 @@ def test_crl_smoke_rewards_are_centred_on_real_frames(tmp_path):
     assert len(seen) == len(old) == 8
     assert np.mean(old) > 0.5, old
     assert max(abs(x) for x in seen) < 1e-3, seen
+
+
+# ---------------------------------------------------------------- the views (reward.views)
+
+def _image_batch():
+    return (torch.arange(2 * 3 * 6 * 8, dtype=torch.float32).view(2, 3, 6, 8) % 17) / 16
+
+
+def test_default_views_draw_what_they_always_drew():
+    """The grid's cache keys assume `crl`'s views are unchanged: a seeded known answer of the
+    default augmentation (crop, flip, saturation only), recorded before `jitter` existed."""
+    out = augment(_image_batch(), torch.Generator().manual_seed(0))
+    assert out.sum().item() == pytest.approx(KNOWN_DEFAULT_VIEW_SUM, rel=1e-6)
+
+
+def test_colour_jitter_is_the_identity_when_it_does_not_fire():
+    x = torch.rand(4, 3, 12, 16, generator=torch.Generator().manual_seed(1))
+    same = dict(scale=(1.0, 1.0), ratio=(1.0, 1.0), flip_p=0.0, greyscale_p=0.0)
+    out = augment(x, torch.Generator().manual_seed(2), jitter=1.2, jitter_p=0.0, **same)
+    torch.testing.assert_close(out, x, atol=1e-5, rtol=0)
+    moved = augment(x, torch.Generator().manual_seed(2), jitter=1.2, jitter_p=1.0, **same)
+    assert (moved - x).abs().mean() > 0.02  # and it does change the colours when it fires
+
+
+def test_greyscale_views_have_equal_channels():
+    out = augment(torch.rand(4, 3, 12, 16), torch.Generator().manual_seed(3), jitter=1.2, greyscale_p=1.0)
+    torch.testing.assert_close(out[:, 0], out[:, 1])
+    torch.testing.assert_close(out[:, 1], out[:, 2])
+
+
+def test_crl_original_config_reaches_the_reward_and_bad_views_are_one_line_errors():
+    cfg = load_config("crl_original", "smoke")
+    reward = build_reward_model(cfg["reward"], 32, lambda: torch.nn.Linear(1, 32), None)
+    assert reward.view_args == {"scale": (0.3, 1.0), "jitter": 1.2, "jitter_p": 0.8, "greyscale_p": 0.2}
+    assert cfg["reward"]["lr"] == 1e-5
+    assert "views" not in load_config("crl", "smoke")["reward"]  # crl's resolved config (its cache key) is as before
+    with pytest.raises(ConfigError, match=r"reward.views.crop_scale=\[0.9, 0.2\]; valid: low <= high"):
+        load_config("crl_original", "smoke", ["reward.views.crop_scale=[0.9,0.2]"])

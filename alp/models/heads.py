@@ -76,11 +76,19 @@ class RNDHead(nn.Module):
 
 def augment(rgb: torch.Tensor, generator: torch.Generator | None = None,
             scale: tuple[float, float] = (0.08, 1.0), ratio: tuple[float, float] = (3 / 4, 4 / 3),
-            saturation: float = 0.8, flip_p: float = 0.5) -> torch.Tensor:
-    """SimCLR-style views: random resized crop, horizontal flip, saturation jitter.
+            saturation: float = 0.8, flip_p: float = 0.5, jitter: float = 0.0, jitter_p: float = 0.8,
+            greyscale_p: float = 0.0) -> torch.Tensor:
+    """SimCLR-style views: random resized crop, horizontal flip, colour jitter.
 
     ``rgb`` ``[B, 3, H, W]`` float in [0, 1] -> same shape; one draw per image.
-    Defaults follow torchvision's RandomResizedCrop and SimCLR's colour jitter strength.
+    Defaults follow torchvision's RandomResizedCrop and jitter saturation only, by a factor in
+    [1 - ``saturation``, 1 + ``saturation``]. ``jitter`` > 0 replaces that with SimCLR's colour
+    jitter of strength ``jitter`` (brightness, contrast and saturation by 0.8 s, hue by 0.2 s,
+    each image with probability ``jitter_p``), then greyscale with probability ``greyscale_p``:
+    the original CRL uses strength 1.2 and greyscale 0.2.
+
+    Written here rather than with torchvision.transforms.v2 because those draw one set of
+    parameters per call, and the views need one draw per image of a batch, on one generator.
     """
     B, _, H, W = rgb.shape
     dev = rgb.device
@@ -100,10 +108,40 @@ def augment(rgb: torch.Tensor, generator: torch.Generator | None = None,
     theta[:, 1, 2] = cy
     grid = F.affine_grid(theta, list(rgb.shape), align_corners=False)
     out = F.grid_sample(rgb, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
+    if jitter > 0:
+        return _colour_jitter(out, u, jitter, jitter_p, greyscale_p)
     # saturation: blend with the grey image by a factor in [1-s, 1+s]
-    grey = (0.299 * out[:, 0] + 0.587 * out[:, 1] + 0.114 * out[:, 2]).unsqueeze(1)
     f = (1 - saturation + 2 * saturation * u(B)).view(B, 1, 1, 1)
-    return (grey + f * (out - grey)).clamp(0, 1)
+    return (_grey(out) + f * (out - _grey(out))).clamp(0, 1)
+
+
+def _grey(x: torch.Tensor) -> torch.Tensor:
+    """ITU-R 601 luma of ``[B, 3, H, W]`` -> ``[B, 1, H, W]``."""
+    return (0.299 * x[:, 0] + 0.587 * x[:, 1] + 0.114 * x[:, 2]).unsqueeze(1)
+
+
+def _colour_jitter(x: torch.Tensor, u, s: float, p: float, greyscale_p: float) -> torch.Tensor:
+    """SimCLR's colour distortion of strength ``s`` with per-image factors, in a fixed order
+    (brightness, contrast, saturation, hue; torchvision's ColorJitter shuffles it). The hue
+    shift rotates the chroma plane of YIQ, a linear stand-in for HSV's hue that keeps it batched."""
+    B = x.shape[0]
+    on = (u(B) < p).float().view(B, 1, 1, 1)
+    factor = lambda k: 1 + on * k * (2 * u(B) - 1).view(B, 1, 1, 1)  # noqa: E731  identity where off
+    x = (x * factor(0.8 * s)).clamp(0, 1)
+    mean = _grey(x).mean(dim=(2, 3), keepdim=True)
+    x = (mean + factor(0.8 * s) * (x - mean)).clamp(0, 1)
+    g = _grey(x)
+    x = (g + factor(0.8 * s) * (x - g)).clamp(0, 1)
+    angle = 2 * torch.pi * min(0.2 * s, 0.5) * (2 * u(B) - 1) * on.view(B)
+    to_yiq = x.new_tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
+    cos, sin = torch.cos(angle), torch.sin(angle)
+    rot = torch.zeros(B, 3, 3, device=x.device)
+    rot[:, 0, 0] = 1
+    rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
+    m = torch.linalg.inv(to_yiq) @ rot @ to_yiq                    # [B, 3, 3], RGB -> RGB
+    x = torch.einsum("bij,bjhw->bihw", m, x).clamp(0, 1)
+    grey = (u(B) < greyscale_p).float().view(B, 1, 1, 1)
+    return grey * _grey(x).expand_as(x) + (1 - grey) * x
 
 
 class CRLHead(nn.Module):

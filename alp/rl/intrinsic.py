@@ -134,14 +134,23 @@ class RNDReward(nn.Module):
         return {"loss": err, "error": err.detach()}
 
 
+def view_arguments(views: dict | None) -> dict:
+    """``reward.views`` (absent: ``augment``'s defaults) -> keyword arguments of ``augment``."""
+    names = {"crop_scale": "scale", "saturation": "saturation", "jitter": "jitter", "jitter_p": "jitter_p",
+             "greyscale": "greyscale_p"}
+    return {names[k]: tuple(v) if k == "crop_scale" else v for k, v in (views or {}).items()}
+
+
 class CRLReward(nn.Module):
     """CRL: reward 1 - sim(view1, view2); the encoder (own) minimises SimCLR's InfoNCE."""
 
     def __init__(self, features_dim: int, hidden: int = 128, out_dim: int = 128, temperature: float = 0.07,
                  encoder: nn.Module | None = None, shared_encoder: nn.Module | None = None,
-                 generator: torch.Generator | None = None, train_shared: bool = False):
+                 generator: torch.Generator | None = None, train_shared: bool = False,
+                 views: dict | None = None):
         super().__init__()
         self.head = CRLHead(features_dim, hidden, out_dim, temperature)
+        self.view_args = view_arguments(views)
         self.encoder = encoder
         # The shared (policy) backbone is not a submodule here (the policy owns and saves it);
         # with train_shared the InfoNCE gradient reaches it through shared_parameters().
@@ -161,7 +170,7 @@ class CRLReward(nn.Module):
 
     def views(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = to_chw_float(rgb)
-        return augment(x, self.generator), augment(x, self.generator)
+        return augment(x, self.generator, **self.view_args), augment(x, self.generator, **self.view_args)
 
     @torch.no_grad()
     def rewards(self, rgb, shared_feats) -> tuple[torch.Tensor, dict]:
@@ -209,9 +218,10 @@ class MomentumCRLReward(CRLReward):
     computed on a momentum copy of that backbone."""
 
     def __init__(self, features_dim: int, hidden: int, out_dim: int, temperature: float,
-                 policy_backbone: nn.Module, momentum: float, generator: torch.Generator | None = None):
+                 policy_backbone: nn.Module, momentum: float, generator: torch.Generator | None = None,
+                 views: dict | None = None):
         super().__init__(features_dim, hidden, out_dim, temperature, None, policy_backbone, generator,
-                         train_shared=True)
+                         train_shared=True, views=views)
         from alp.rl.contrastive import MomentumEncoder
         self.momentum = MomentumEncoder(policy_backbone, momentum)
 
@@ -334,7 +344,7 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
             return MomentumRNDReward(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], policy_backbone, m)
         if kind == "crl":
             return MomentumCRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"],
-                                     policy_backbone, m, generator)
+                                     policy_backbone, m, generator, views=cfg.get("views"))
     if kind == "rnd" and cfg["encoder"] == "shared":
         # the RND error on a trained backbone can be driven to 0 by making its features constant
         raise UserError("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
@@ -346,5 +356,6 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
     if kind == "crl":
         enc = make_backbone() if own else None
         return CRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"], enc,
-                         None if own else policy_backbone, generator, train_shared=cfg["encoder"] == "shared")
+                         None if own else policy_backbone, generator, train_shared=cfg["encoder"] == "shared",
+                         views=cfg.get("views"))
     raise UserError(f"unknown reward.type {kind!r}; valid: rnd, crl, none")
