@@ -536,3 +536,23 @@ def test_item6_override_types_are_checked_and_whole_numbers_coerced():
                         ("num_envs=true", "an integer")]:
         with pytest.raises(ConfigError, match=needle):
             load_config("rnd_alp", "smoke", [bad])
+
+
+def test_eval_policy_checks_a_saved_run_config(tmp_path):
+    """`alp eval-policy` reads the run's config.yaml: a bad value or a broken file is one line."""
+    from alp.config import load_config, save_config
+    from alp.errors import UserError
+    from alp.rl.evaluate import run_config
+
+    path = tmp_path / "config.yaml"
+    save_config(load_config("random", "smoke"), path)
+    assert run_config(path)["method"]["policy"] == "random"
+    path.write_text(path.read_text().replace("max_steps: ", "max_steps: lots #", 1))
+    with pytest.raises(UserError, match=r"env.max_steps='lots'; valid: an integer"):
+        run_config(path)
+    path.write_text("env: {scenes: [unclosed\n")
+    with pytest.raises(UserError, match=r"cannot read .*config.yaml \(\w+Error\); valid: the config.yaml"):
+        run_config(path)
+    path.write_text("- a list\n")
+    with pytest.raises(UserError, match="not a saved run config"):
+        run_config(path)

@@ -184,6 +184,8 @@ def test_scenes_of_another_wad_collect_exactly_those_maps(tmp_path):
     those maps, and the saved config says so."""
     import yaml
 
+    from alp.config import load_config
+
     pwad = os.path.join(os.path.dirname(vzd.__file__), "scenarios", "my_way_home.wad")
     scenes = f"freedoom1:E1M1,freedoom1:E1M2,{pwad}:MAP01"
     out = tmp_path / "ds"
@@ -195,7 +197,10 @@ def test_scenes_of_another_wad_collect_exactly_those_maps(tmp_path):
     expected = ["freedoom1:E1M1", "freedoom1:E1M2", f"{pwad}:MAP01"]
     assert sorted(set(used)) == sorted(expected) and len(used) == 6
     cfg = yaml.safe_load((out / "config.yaml").read_text())
-    assert cfg["env"]["scenes"] == expected and cfg["scenes_used"] == expected
+    assert cfg["env"]["scenes"] == expected and cfg["images_per_scene"]["train"] == 2
+    assert load_config(str(out / "config.yaml")) == cfg  # a loadable config, not a log
+    info = json.loads((out / "annotations.json").read_text())["info"]
+    assert info["scenes_used"] == expected and info["images_per_scene"] == 2
     # Both splits at once is a one-line error.
     r = subprocess.run([sys.executable, "-m", "alp.cli", "collect-eval", "--split", "test", "--scenes", "train",
                         "--out", str(tmp_path / "x")], capture_output=True, text=True, timeout=120)

@@ -26,10 +26,13 @@ def _collect_eval(args) -> int:
     if n < 1:
         raise UserError(f"--images-per-scene must be at least 1, got {n}")
     out = Path(args.out or f"data/eval/{split}")
+    # The saved config says what was used and stays a loadable config (`alp collect-eval --config
+    # DIR/config.yaml` collects the same set); the resolved map names go in the dataset's info.
     cfg["env"]["scenes"] = scenes if scenes in SPLITS else names
-    cfg.update(split=split, scenes_used=names, images_per_scene_used=n)
-    path = collect_eval(cfg["env"], names, n, out, seed=int(cfg["seed"]), resume=args.resume,
-                        info={"description": f"alp evaluation set, {split} ({len(names)} maps)", "config": cfg},
+    cfg["images_per_scene"]["test" if split == "test" else "train"] = n
+    info = {"description": f"alp evaluation set, {split} ({len(names)} maps)", "config": cfg, "split": split,
+            "scenes_used": names, "images_per_scene": n}
+    path = collect_eval(cfg["env"], names, n, out, seed=int(cfg["seed"]), resume=args.resume, info=info,
                         min_instances=int(cfg["min_instances"]), max_draws=int(cfg["max_draws"]))
     save_config(cfg, path / "config.yaml")
     print(f"dataset written: {path} ({n} images per scene)")

@@ -27,15 +27,22 @@ CHECKPOINTS = ("final", "start")
 
 def run_config(path: Path) -> dict:
     """A run's saved config over today's defaults of its method and scale, so runs saved
-    before a key existed (e.g. ``model.core``) load with that key's default."""
-    from alp.config import load_config, merge
+    before a key existed (e.g. ``model.core``) load with that key's default; checked against
+    the schema like any config, so a hand-edited or corrupt file fails in one line."""
+    from alp.config import ConfigError, check_config, load_config, merge
 
-    saved = yaml.safe_load(path.read_text())
+    try:
+        saved = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise UserError(f"cannot read {path} ({type(e).__name__}); valid: the config.yaml `alp pretrain` saved") \
+            from None
+    if not isinstance(saved, dict) or not isinstance(saved.get("name"), str):
+        raise UserError(f"{path} is not a saved run config (no name: key); valid: the config.yaml `alp pretrain` saved")
     try:
         defaults = load_config(saved["name"], saved.get("scale"))
-    except Exception:  # a config file that is gone or renamed: the saved one must be complete
-        return saved
-    return merge(defaults, saved, strict=False)
+    except ConfigError:  # a config file that is gone or renamed: the saved one must be complete
+        return check_config(saved)
+    return check_config(merge(defaults, saved, strict=False))
 
 
 def policy_from_run(run_dir: Path, cfg: dict, checkpoint: str):
