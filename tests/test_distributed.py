@@ -37,9 +37,10 @@ def _gloo_rank(rank: int, world: int, port: int, out: str) -> None:
                     "info": (info.rank, info.world_size, info.enabled, info.is_main),
                     "any_one": ddp.any_rank(rank == 1), "any_none": ddp.any_rank(False),
                     "weight": net[0].weight.detach().clone(), "running_mean": net[1].running_mean.clone(),
-                    "grads": [p.grad.clone() for p in params]}, f"{out}/rank{rank}.pt")
+                    "grads": [p.grad.clone() for p in params], "owns": info.owns_group}, f"{out}/rank{rank}.pt")
     finally:
-        dist.destroy_process_group()
+        ddp.shutdown(info)  # what the trainer's close() does
+    torch.save({"initialized_after_shutdown": dist.is_initialized()}, f"{out}/rank{rank}_after.pt")
 
 
 def test_gloo_two_ranks_agree_on_flags_weights_buffers_and_gradients(tmp_path):
@@ -55,6 +56,8 @@ def test_gloo_two_ranks_agree_on_flags_weights_buffers_and_gradients(tmp_path):
     for g0, g1 in zip(r0["grads"][:-1], r1["grads"][:-1]):
         assert torch.equal(g0, torch.full_like(g0, 1.5)) and torch.equal(g0, g1)
     assert torch.equal(r0["grads"][-1], torch.zeros(2))
+    assert r0["owns"] and r1["owns"]
+    assert not any(torch.load(tmp_path / f"rank{r}_after.pt")["initialized_after_shutdown"] for r in (0, 1))
 
 
 def test_without_a_process_group_the_collectives_are_the_identity():

@@ -22,6 +22,7 @@ class DistInfo:
     world_size: int = 1
     local_rank: int = 0
     device: torch.device = torch.device("cpu")
+    owns_group: bool = False  # init_from_env started the process group, so shutdown() ends it
 
     @property
     def is_main(self) -> bool:
@@ -41,9 +42,17 @@ def init_from_env(device: str = "auto") -> DistInfo:
     dev = torch.device(f"cuda:{local}") if use_cuda else torch.device("cpu")
     if use_cuda:
         torch.cuda.set_device(dev)
-    if world > 1 and not dist.is_initialized():
+    owns = world > 1 and not dist.is_initialized()
+    if owns:
         dist.init_process_group(backend="nccl" if use_cuda else "gloo")
-    return DistInfo(rank, world, local, dev)
+    return DistInfo(rank, world, local, dev, owns)
+
+
+def shutdown(info: DistInfo) -> None:
+    """End the process group ``init_from_env`` started (nccl warns of a leak otherwise, and a
+    second trainer in the same process could not start its own)."""
+    if info.owns_group and dist.is_initialized():
+        dist.destroy_process_group()
 
 
 def all_reduce_grads(params: list[nn.Parameter]) -> None:

@@ -251,6 +251,7 @@ class Pretrainer:
             self.envs.close()
         finally:
             self.runlog.close()
+            ddp.shutdown(self.dist)
 
 
 def pretrain(cfg: dict, run_dir: str | os.PathLike, resume: bool = False, max_updates: int | None = None,
