@@ -556,3 +556,18 @@ def test_eval_policy_checks_a_saved_run_config(tmp_path):
     path.write_text("- a list\n")
     with pytest.raises(UserError, match="not a saved run config"):
         run_config(path)
+
+
+def test_graceful_stop_asks_once_stops_on_the_second_signal_and_restores_handlers():
+    from alp.signals import GracefulStop
+
+    before = signal.getsignal(signal.SIGTERM)
+    with GracefulStop("step") as stop:
+        assert not stop.requested
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop.requested  # the job saves after this step and exits 130
+        with pytest.raises(KeyboardInterrupt):
+            os.kill(os.getpid(), signal.SIGINT)
+    assert signal.getsignal(signal.SIGTERM) is before
+    with GracefulStop("update", enabled=False) as rank1:  # a non-main DD-PPO rank installs nothing
+        assert signal.getsignal(signal.SIGTERM) is before and not rank1.requested

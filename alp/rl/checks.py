@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from alp.config import get
+from alp.config import check_config
 from alp.envs.checks import check_env_config
 from alp.errors import UserError
 from alp.rl.checkpoint import CHECKPOINT, read_checkpoint
@@ -17,27 +17,10 @@ from alp.rl.networks import build_networks
 # uses; nothing that the numbers it computes depend on.
 RESUME_MAY_CHANGE = ("log.progress", "log.checkpoint_every", "log.map_every", "torch_threads", "learner_threads")
 
-# (key, kind, minimum) of the values every run needs; kind int or float (a number).
-_NUMBERS = [("seed", int, None), ("num_envs", int, 1), ("env_groups", int, 1), ("total_frames", int, 1),
-            ("torch_threads", int, 0), ("learner_threads", int, 0), ("ppo.num_steps", int, 1),
-            ("ppo.epochs", int, 1), ("ppo.num_minibatches", int, 1), ("ppo.lr", float, 0), ("ppo.clip", float, 0),
-            ("ppo.gamma", float, 0), ("ppo.gae_lambda", float, 0), ("idm.k", int, 1), ("idm.coef", float, 0),
-            ("reward.lr", float, 0), ("collect.images_per_scene", int, 1), ("collect.events", int, 1),
-            ("log.interval", int, 1), ("log.checkpoint_every", int, 0), ("log.map_every", int, 0)]
-
-
 def check_pretrain_config(cfg: dict) -> None:
-    """Raise a one-line UserError for a value no run can use (a wrong type, a count below 1)."""
-    for key, kind, minimum in _NUMBERS:
-        v = get(cfg, key)
-        ok = isinstance(v, (int, float)) and not isinstance(v, bool) and (kind is float or float(v).is_integer())
-        what = "an integer" if kind is int else "a number"
-        if not ok or (minimum is not None and v < minimum):
-            bound = "" if minimum is None else f" >= {minimum}"
-            raise UserError(f"{key}={v!r}; valid: {what}{bound}")
-    n, groups = int(cfg["num_envs"]), int(cfg["env_groups"])
-    if n % groups:
-        raise UserError(f"env_groups={groups}; valid: 1, or a divisor of num_envs={n}")
+    """Raise a one-line error for a value no run can use: the config schema's checks
+    (``alp.config_schema``), for a config built in code rather than by ``load_config``."""
+    check_config(cfg)
 
 
 def config_changes(old: dict, new: dict, may_change=RESUME_MAY_CHANGE) -> list[str]:

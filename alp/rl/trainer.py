@@ -19,7 +19,6 @@ from __future__ import annotations
 import os
 import random
 import shutil
-import signal
 import time
 from pathlib import Path
 
@@ -33,6 +32,7 @@ from alp.envs.scenes import resolve_scenes
 from alp.explore.map_explorer import ExplorerPool
 from alp.provenance import code_version
 from alp.rl import distributed as ddp
+from alp.signals import GracefulStop
 from alp.rl.checkpoint import CHECKPOINT, atomic_save, checkpoint_path, restore, save_checkpoint  # noqa: F401
 from alp.rl.checks import check_pretrain_config, check_start
 from alp.rl.collector import Collector
@@ -112,7 +112,6 @@ class Pretrainer:
             self.collector = Collector(self.run_dir / "dataset", scenes, int(c["images_per_scene"]), int(c["events"]),
                                        self.num_updates, self.np_rng, resume,
                                        {"method": cfg.get("name"), "scale": cfg.get("scale"), "stage": "pretrain"})
-        self._stop = False
         self.history: list[dict] = []  # per-update metrics (tests, benchmarks)
         self.code_version = code_version()  # saved in checkpoints (repr.pt gets the one at its export)
         obs = self.sampler.reset()  # the workers were seeded with env_seed + i
@@ -186,49 +185,35 @@ class Pretrainer:
         0 done (or stopped at ``max_updates``), 3 a non-finite loss, 130 stopped by a signal."""
         stop_at = self.num_updates if self.max_updates is None else min(self.num_updates,
                                                                          self.update + self.max_updates)
-        old = {}
-        if self.is_main:
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                try:
-                    old[sig] = signal.signal(sig, self._on_signal)
-                except ValueError:  # not the main thread
-                    pass
         bar = self.runlog.progress(self.num_updates, self.update)
-        try:
-            while self.update < stop_at:
-                collected = self._collects(self.update)  # a collection is checkpointed at once
-                try:
-                    m = self.train_update()
-                except NonFiniteLoss as e:
-                    print(f"alp pretrain: stopped at update {self.update}: {e}; the last good checkpoint "
-                          f"({checkpoint_path(self.run_dir, self.rank)}) is kept", flush=True)
-                    return 3
-                self.history.append(m)
-                self.runlog.scalars(m, self.update, self.frames, self.episodes.last_trajectories)
-                RunLog.advance(bar, m)
-                every = int(self.cfg["log"]["checkpoint_every"])
-                if (every and self.update % every == 0) or collected:
-                    self.save_checkpoint()
-                if ddp.any_rank(self._stop):
-                    self.save_checkpoint()
-                    print(f"alp pretrain: stopped by signal at update {self.update}; resume with --resume",
-                          flush=True)
-                    return 130
-            self.save_checkpoint()
-            if self.update >= self.num_updates:
-                self.finish()
-        finally:
-            if bar is not None:
-                bar.close()
-            for sig, h in old.items():
-                signal.signal(sig, h)
+        with GracefulStop("update", enabled=self.is_main) as stop:
+            try:
+                while self.update < stop_at:
+                    collected = self._collects(self.update)  # a collection is checkpointed at once
+                    try:
+                        m = self.train_update()
+                    except NonFiniteLoss as e:
+                        print(f"alp pretrain: stopped at update {self.update}: {e}; the last good checkpoint "
+                              f"({checkpoint_path(self.run_dir, self.rank)}) is kept", flush=True)
+                        return 3
+                    self.history.append(m)
+                    self.runlog.scalars(m, self.update, self.frames, self.episodes.last_trajectories)
+                    RunLog.advance(bar, m)
+                    every = int(self.cfg["log"]["checkpoint_every"])
+                    if (every and self.update % every == 0) or collected:
+                        self.save_checkpoint()
+                    if ddp.any_rank(stop.requested):  # rank 0's signal stops every rank
+                        self.save_checkpoint()
+                        print(f"alp pretrain: stopped by signal at update {self.update}; resume with --resume",
+                              flush=True)
+                        return 130
+                self.save_checkpoint()
+                if self.update >= self.num_updates:
+                    self.finish()
+            finally:
+                if bar is not None:
+                    bar.close()
         return 0
-
-    def _on_signal(self, signum, frame) -> None:
-        if self._stop:  # a second signal: stop now
-            raise KeyboardInterrupt
-        print(f"\nalp pretrain: got signal {signum}; saving a checkpoint after this update", flush=True)
-        self._stop = True
 
     def save_checkpoint(self) -> None:
         save_checkpoint(self)

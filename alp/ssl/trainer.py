@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import random
-import signal
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +25,7 @@ from alp.models.backbone import build_backbone
 from alp.rl.checkpoint import CHECKPOINT
 from alp.rl.networks import export_representation
 from alp.ssl.frames import RecordedFrames, frames_dir
+from alp.signals import GracefulStop
 from alp.ssl.objectives import CPC, SimCLR
 
 OBJECTIVES = ("simclr", "cpc")
@@ -83,7 +83,6 @@ class ContrastiveTrainer:
         self.max_steps = max_steps
         self.history: list[dict] = []
         self.evals: list[dict] = []
-        self._stop = False
         if resume:
             self._load(ckpt)
         self.tb = None
@@ -145,56 +144,44 @@ class ContrastiveTrainer:
     def train(self) -> int:
         """Run to ``optim.steps`` (or ``max_steps`` more, or a signal). Returns an exit code."""
         stop_at = self.num_steps if self.max_steps is None else min(self.num_steps, self.step + self.max_steps)
-        old = {}
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                old[sig] = signal.signal(sig, self._on_signal)
-            except ValueError:  # not the main thread
-                pass
         bar = None
         if self.progress:
             from tqdm import tqdm
             bar = tqdm(total=self.num_steps, initial=self.step, desc=f"pretrain {self.cfg.get('name')}",
                        unit="step", dynamic_ncols=True)
         every, ck = self.cfg["eval"]["every"], self.cfg["log"]["checkpoint_every"]
-        try:
-            if not self.evals:
-                self._eval_and_log()  # step 0: the initial network
-            while self.step < stop_at:
-                m = self.train_step()
-                self.history.append(m)
-                if self.tb is not None and self.step % self.cfg["log"]["interval"] == 0:
-                    for k, v in m.items():
-                        if k != "step":
-                            self.tb.add_scalar(k, v, self.step)
-                if every and self.step % every == 0 and self.step < self.num_steps:
+        with GracefulStop("step") as stop:
+            try:
+                if not self.evals:
+                    self._eval_and_log()  # step 0: the initial network
+                while self.step < stop_at:
+                    m = self.train_step()
+                    self.history.append(m)
+                    if self.tb is not None and self.step % self.cfg["log"]["interval"] == 0:
+                        for k, v in m.items():
+                            if k != "step":
+                                self.tb.add_scalar(k, v, self.step)
+                    if every and self.step % every == 0 and self.step < self.num_steps:
+                        self._eval_and_log()
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix(loss=f"{m['train/loss']:.3f}", acc=f"{m['train/accuracy']:.2f}")
+                    if (ck and self.step % ck == 0) or stop.requested:
+                        self.save_checkpoint()
+                    if stop.requested:
+                        print(f"alp pretrain: stopped by signal at step {self.step}; resume with --resume",
+                              flush=True)
+                        return 130
+                if self.step >= self.num_steps:
                     self._eval_and_log()
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{m['train/loss']:.3f}", acc=f"{m['train/accuracy']:.2f}")
-                if (ck and self.step % ck == 0) or self._stop:
                     self.save_checkpoint()
-                if self._stop:
-                    print(f"alp pretrain: stopped by signal at step {self.step}; resume with --resume", flush=True)
-                    return 130
-            if self.step >= self.num_steps:
-                self._eval_and_log()
-                self.save_checkpoint()
-                self.finish()
-            else:
-                self.save_checkpoint()
-        finally:
-            if bar is not None:
-                bar.close()
-            for sig, h in old.items():
-                signal.signal(sig, h)
+                    self.finish()
+                else:
+                    self.save_checkpoint()
+            finally:
+                if bar is not None:
+                    bar.close()
         return 0
-
-    def _on_signal(self, signum, frame) -> None:
-        if self._stop:
-            raise KeyboardInterrupt
-        print(f"\nalp pretrain: got signal {signum}; saving a checkpoint after this step", flush=True)
-        self._stop = True
 
     def finish(self) -> None:
         from alp.provenance import code_version
