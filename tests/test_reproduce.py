@@ -217,3 +217,29 @@ def test_ray_launcher_runs_the_changed_nodes_on_a_local_cluster(grid, tmp_path):
     assert set(run["executed"]) == {"eval/test", "evaluate/detect/rnd_alp@rnd_alp/s0/test"}
     res = json.loads(next((tmp_path / "results" / "nodes").glob("evaluate__detect*test.json")).read_text())
     assert res["summary"]["n_images"] == 3 * 5  # 3 images on each of the 5 test scenes
+
+
+def test_local_launcher_finishes_seed_by_seed(tmp_path, monkeypatch):
+    """With fewer processes than ready nodes, seed 0's fine-tunes start before seed 1's
+    pretraining, so a run cut short leaves whole seeds. (Nodes here record their start and
+    return at once: a unit test of the scheduling order only; the grid tests run real nodes.)"""
+    from alp.reproduce import launch
+    from alp.reproduce.graph import Node, Plan
+
+    def node(name, *deps):
+        return Node(name, name.split("/")[0], name, tuple(deps), name)
+
+    nodes = [node("eval/train"), node("pretrain/a/s0"), node("pretrain/b/s0"), node("pretrain/a/s1"),
+             node("pretrain/b/s1"), node("finetune/a/s0", "pretrain/a/s0", "eval/train"),
+             node("finetune/b/s0", "pretrain/b/s0"), node("finetune/a/s1", "pretrain/a/s1"),
+             node("finetune/b/s1", "pretrain/b/s1")]
+    plan = Plan("smoke", 2, [], {n.name: n for n in nodes}, {}, {})
+    started = []
+    monkeypatch.setattr(launch, "run_node_process", lambda cache, d: (started.append(d), (True, "", 0.0))[1])
+    done = {n.name: False for n in nodes}
+    done["pretrain/b/s0"] = True  # served from the cache: its fine-tune is ready at once
+    summary = launch.RunSummary()
+    launch._run_local(plan, tmp_path, 1, done, summary, log=lambda *a: None)
+    assert started == ["eval/train", "pretrain/a/s0", "finetune/a/s0", "finetune/b/s0", "pretrain/a/s1",
+                       "pretrain/b/s1", "finetune/a/s1", "finetune/b/s1"]
+    assert launch.node_seed("evaluate/detect/rnd_alp@rnd/s12/test") == 12 and launch.node_seed("eval/test") == -1

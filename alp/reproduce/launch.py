@@ -18,6 +18,7 @@ import concurrent.futures as cf
 import graphlib
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -106,26 +107,43 @@ def _report(name: str, ok: bool, msg: str, summary: RunSummary, log, seconds: fl
         log(f"  [{count}] FAILED {name}: {msg}")
 
 
+def node_seed(name: str) -> int:
+    """The seed in a node's name (``finetune/detect/rnd_alp@rnd/s1`` -> 1); -1 for shared nodes (eval sets)."""
+    m = re.search(r"/s(\d+)(?:/|$)", name)
+    return int(m.group(1)) if m else -1
+
+
 def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log) -> None:
+    """Run the plan's nodes in ``jobs`` processes, **seed by seed**: of the nodes whose inputs are
+    ready, the lowest seed starts first (then plan order), and only when a process is free, so a
+    run cut short (a session's end) leaves whole seeds finished rather than every seed's
+    pretraining and no fine-tunes."""
     ts = graphlib.TopologicalSorter({n: plan.nodes[n].deps for n in plan.nodes})
     ts.prepare()
+    order = {n: i for i, n in enumerate(plan.nodes)}
+    priority = lambda n: (node_seed(n), order[n])  # noqa: E731
     bad: set[str] = set()  # failed or skipped
     total = sum(not v for v in done.values())
+    ready: list[str] = []
     running: dict[cf.Future, str] = {}
     with cf.ThreadPoolExecutor(max_workers=jobs) as pool:
         while ts.is_active():
-            for name in ts.get_ready():
-                if done[name]:
-                    ts.done(name)
-                elif bad & set(plan.nodes[name].deps):
-                    bad.add(name)
-                    summary.skipped.append(name)
-                    ts.done(name)
-                else:
-                    fut = pool.submit(run_node_process, str(cache), plan.nodes[name].dir)
-                    running[fut] = name
+            while new := ts.get_ready():  # cached and skipped nodes free their dependants at once
+                for name in new:
+                    if done[name]:
+                        ts.done(name)
+                    elif bad & set(plan.nodes[name].deps):
+                        bad.add(name)
+                        summary.skipped.append(name)
+                        ts.done(name)
+                    else:
+                        ready.append(name)
+            ready.sort(key=priority)
+            while ready and len(running) < jobs:
+                name = ready.pop(0)
+                running[pool.submit(run_node_process, str(cache), plan.nodes[name].dir)] = name
             if not running:
-                continue  # nodes were marked done or skipped: ask for the next ready ones
+                continue  # everything left was cached or skipped
             finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
             for fut in finished:
                 name = running.pop(fut)
