@@ -11,11 +11,11 @@ import pytest
 
 ALP = Path(__file__).resolve().parent.parent / "alp"
 
-GROUND = {"errors", "protocol", "fileio", "provenance"}
+GROUND = {"errors", "protocol", "fileio", "provenance", "signals"}
 # Package (or top-level module) -> the alp packages it may import, besides itself.
 # Keep in step with the table in docs/architecture.md.
 ALLOWED: dict[str, set[str]] = {
-    "errors": set(), "protocol": set(), "fileio": set(), "provenance": set(),
+    "errors": set(), "protocol": set(), "fileio": set(), "provenance": set(), "signals": set(),
     "config_schema": GROUND,  # the typed keys alp.config checks every loaded config against
     "config": GROUND | {"config_schema"},
     "envs": GROUND | {"config"},
@@ -27,7 +27,7 @@ ALLOWED: dict[str, set[str]] = {
     "rl": GROUND | {"config", "envs", "data", "eval", "explore", "models"},
     "ssl": GROUND | {"config", "models", "rl", "downstream"},
     "reproduce": GROUND | {"config", "rl"},
-    "cli": {"errors", "protocol", "fileio", "provenance", "config", "envs", "models", "data", "eval", "explore",
+    "cli": {"errors", "protocol", "fileio", "provenance", "signals", "config", "envs", "models", "data", "eval", "explore",
             "downstream", "rl", "ssl", "reproduce"},
 }
 # The one module outside alp.cli that may import it: a reproduce node runs the `alp`
