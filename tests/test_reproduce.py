@@ -164,6 +164,10 @@ def test_grid_runs_then_is_served_from_the_cache(grid):
     (results / "report.md").unlink()
     _alp("--scale", "smoke", "--results", str(results), "--report-only", "--cache", str(cache / "none"))
     assert (results / "report.md").read_text() == before
+    # --publish-only copies the cache's finished nodes into a fresh results dir and runs nothing.
+    published = results.parent / "published"
+    _alp(*GRID, "--cache", str(cache), "--results", str(published), *SMALL, "--publish-only")
+    assert _last_run(cache)["executed"] == [] and _numbers(published / "report.md") == _numbers(results / "report.md")
 
 
 def test_changed_config_redoes_exactly_its_dependents(grid, tmp_path):

@@ -88,6 +88,10 @@ def run_reproduce(args) -> int:
     # The plan first, then each node's small result as it finishes: an interrupted run's results
     # dir already holds what it finished (`--report-only` reports it).
     sync_results(plan_json, cache.resolve(), results)
+    if args.publish_only:  # what the cache has finished, into --results, without running anything
+        md, html = build_report(results)
+        print(f"alp reproduce: the cache's finished nodes of this plan copied to {results}; report: {md} ({html})")
+        return 0
     summary = run_plan(plan, cache.resolve(), jobs=args.jobs, launcher=args.launcher,
                        on_done=lambda name: sync_node(name, plan_json["nodes"][name], cache.resolve(), results))
     run = {**summary.to_json(), "jobs": args.jobs, "launcher": args.launcher, "cache": str(cache.resolve())}
@@ -123,6 +127,9 @@ def add_commands(sub) -> None:
     p.add_argument("--results", default=None, help="where the small results and report go "
                                                    "(default docs/results-SCALE)")
     p.add_argument("--report-only", action="store_true", help="rebuild the report from --results alone")
+    p.add_argument("--publish-only", action="store_true",
+                   help="run nothing: copy the finished nodes of this plan from the cache into --results and "
+                        "rebuild the report (e.g. a grid run elsewhere, published into docs/)")
     p.add_argument("--jobs", type=int, default=1, help="nodes run at once (processes)")
     p.add_argument("--launcher", choices=LAUNCHERS, default="local",
                    help="local processes, or Ray tasks (a Ray cluster from RAY_ADDRESS, else a local one)")
