@@ -1,6 +1,7 @@
-# CRL-ALP with the original CRL code's encoder settings (see crl_original.yaml): views of crop
-# scale (0.3, 1), colour jitter 1.2 and greyscale 0.2, and the reward optimiser's lr 1e-5.
+# CRL-ALP with the original CRL code's views (crop scale 0.3-1, colour jitter 1.2, greyscale
+# 0.2). At cpu scale (2 seeds, reward.lr=1e-4) its policy collapsed to "forward" (98 % of
+# actions) and covered less than random, so `crl_alp` keeps alp's first views
+# (docs/baselines.md, "CRL's views").
 base: crl_alp
 reward:
-  lr: 1.0e-5
   views: {crop_scale: [0.3, 1.0], jitter: 1.2, jitter_p: 0.8, greyscale: 0.2}

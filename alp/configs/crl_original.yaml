@@ -1,9 +1,5 @@
-# CRL with the original code's encoder settings (Du et al., yilundu/crl; docs/baselines.md):
-# Adam lr 1e-5 for the contrastive encoder and its views: crop scale (0.3, 1), SimCLR colour
-# jitter of strength 1.2 (p 0.8) and greyscale p 0.2, where `crl` uses lr 1e-4, crop
-# (0.08, 1) and a saturation-only jitter. Issue 11's hypothesis that these make the reward
-# more about novelty and less about the draw of the augmentation.
+# CRL with the original code's encoder optimiser as well as its views (Du et al., yilundu/crl;
+# docs/baselines.md): Adam lr 1e-5, where `crl` uses 1e-4. For long runs (the paper's millions
+# of frames): at cpu scale's 100k frames its InfoNCE stayed at chance (6.2-6.35 over 14 updates).
 base: crl
-reward:
-  lr: 1.0e-5
-  views: {crop_scale: [0.3, 1.0], jitter: 1.2, jitter_p: 0.8, greyscale: 0.2}
+reward: {lr: 1.0e-5}
