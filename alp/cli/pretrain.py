@@ -12,7 +12,9 @@ def add_commands(sub) -> None:
     p = sub.add_parser("pretrain", help="Stage 1: explore, learn the representation, collect labelled frames",
                        description="Pretrain a representation. Exploration methods: rnd_alp, crl_alp, rnd, crl, "
                                    "random, rnd_alp_pg, rnd_alp_idm, ppo_sf, map_explorer (an occupancy-map frontier explorer "
-                                   "like ANS; a labelled dataset, no repr.pt). Contrastive baselines on the frames "
+                                   "like ANS; a labelled dataset, no repr.pt). Contrastive ALP (appendix C): "
+                                   "rnd_alp_cpc, crl_alp_simclr. Variants: crl_original (CRL's own encoder lr "
+                                   "1e-5), crl_alp_original (the original CRL views). Contrastive baselines on the frames "
                                    "an exploration run recorded (record_frames.enabled=true): simclr, cpc, e.g. "
                                    "`alp pretrain --config simclr data.frames=RUN_DIR` (--max-updates counts "
                                    "their optimiser steps). Multi-process DD-PPO: "
