@@ -247,3 +247,17 @@ def test_local_launcher_finishes_seed_by_seed(tmp_path, monkeypatch):
     assert started == ["eval/train", "pretrain/a/s0", "finetune/a/s0", "finetune/b/s0", "pretrain/a/s1",
                        "pretrain/b/s1", "finetune/a/s1", "finetune/b/s1"]
     assert launch.node_seed("evaluate/detect/rnd_alp@rnd/s12/test") == 12 and launch.node_seed("eval/test") == -1
+
+
+def test_run_seeds_keeps_those_seeds_and_the_shared_nodes_they_need(tmp_path):
+    """``--run-seeds 1``: seed 1's nodes and the evaluation sets, nothing of seed 0; the plan (and so
+    the report) still covers both seeds."""
+    from alp.reproduce.launch import restrict_to_seeds
+
+    p = Planner("smoke", 2, tmp_path).plan(["T3"], {"scratch", "rnd_alp"})
+    sub = restrict_to_seeds(p, {1})
+    assert set(sub.nodes) == {"eval/train", "eval/test"} | {n for n in p.nodes if "/s1" in n}
+    assert sub.seeds == 2 and sub.rows == p.rows
+    assert all(set(sub.nodes[n].deps) <= set(sub.nodes) for n in sub.nodes)
+    with pytest.raises(UserError, match=r"--run-seeds 2: outside the plan's seeds; valid: 0 to 1"):
+        restrict_to_seeds(p, {2})

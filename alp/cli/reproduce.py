@@ -53,6 +53,15 @@ def _methods(arg: str | None) -> set[str] | None:
     return names
 
 
+def _run_seeds(arg: str | None) -> set[int] | None:
+    if not arg:
+        return None
+    try:
+        return {int(x) for x in arg.split(",") if x.strip()}
+    except ValueError:
+        raise UserError(f"--run-seeds {arg!r}; valid: a comma list of seed numbers, e.g. 2 or 1,2") from None
+
+
 def run_reproduce(args) -> int:
     from alp.reproduce.graph import Planner, parse_overrides, plan_to_json
     from alp.reproduce.launch import run_plan
@@ -72,15 +81,22 @@ def run_reproduce(args) -> int:
     cache = Path(args.cache) if args.cache else default_cache()
     planner = Planner(args.scale, seeds, cache.resolve(), parse_overrides(args.overrides), _weights(args.weights))
     plan = planner.plan(_tables(args.only), _methods(args.methods))
+    run_seeds = _run_seeds(args.run_seeds)
     for tid, rows in plan.rows.items():
         for r in rows:
             if r["status"] != "ok":
                 print(f"  {tid} {r['label']}: {r['status']}")
+    if run_seeds is not None:  # run only these seeds; the report still covers all `seeds`
+        from alp.reproduce.launch import restrict_to_seeds
+
+        to_run = restrict_to_seeds(plan, run_seeds)
+    else:
+        to_run = plan
     if args.dry_run:
         from alp.reproduce.launch import _prepare
 
-        done = _prepare(plan, cache.resolve())
-        for name, n in plan.nodes.items():
+        done = _prepare(to_run, cache.resolve())
+        for name, n in to_run.nodes.items():
             print(f"  {'cached ' if done[name] else 'to run '} {name}  [{n.key}]")
         return 0
     t0 = time.time()
@@ -92,7 +108,7 @@ def run_reproduce(args) -> int:
         md, html = build_report(results)
         print(f"alp reproduce: the cache's finished nodes of this plan copied to {results}; report: {md} ({html})")
         return 0
-    summary = run_plan(plan, cache.resolve(), jobs=args.jobs, launcher=args.launcher,
+    summary = run_plan(to_run, cache.resolve(), jobs=args.jobs, launcher=args.launcher,
                        on_done=lambda name: sync_node(name, plan_json["nodes"][name], cache.resolve(), results))
     run = {**summary.to_json(), "jobs": args.jobs, "launcher": args.launcher, "cache": str(cache.resolve())}
     from alp.reproduce.node import write_json
@@ -120,6 +136,9 @@ def add_commands(sub) -> None:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--scale", choices=list(SCALES), default="smoke")
     p.add_argument("--seeds", type=int, default=None, help="seeds per row (default: 1 at smoke, 3 at cpu/paper)")
+    p.add_argument("--run-seeds", default=None, metavar="S,...",
+                   help="run only these seeds' nodes (and the shared ones they need); the report covers all "
+                        "--seeds from --results, e.g. a seed finished in a later session or on another machine")
     p.add_argument("--only", nargs="+", metavar="TABLE", help=f"tables to run ({', '.join(TABLES)}); default all")
     p.add_argument("--methods", default=None,
                    help="comma list: keep only rows whose representation and data are among these")

@@ -113,6 +113,25 @@ def node_seed(name: str) -> int:
     return int(m.group(1)) if m else -1
 
 
+def restrict_to_seeds(plan: Plan, seeds: set[int]) -> Plan:
+    """The part of ``plan`` that ``seeds`` need: their nodes and what those depend on (the shared
+    evaluation sets). For finishing one seed of a grid whose other seeds ran elsewhere, or in
+    another session whose cache is gone: the results folder keeps those seeds' results."""
+    bad = sorted(s for s in seeds if not 0 <= s < plan.seeds)
+    if bad:
+        raise UserError(f"--run-seeds {','.join(map(str, bad))}: outside the plan's seeds; valid: "
+                        f"0 to {plan.seeds - 1} (--seeds {plan.seeds})")
+    keep: set[str] = set()
+    stack = [n for n in plan.nodes if node_seed(n) in seeds]
+    while stack:
+        name = stack.pop()
+        if name not in keep:
+            keep.add(name)
+            stack.extend(plan.nodes[name].deps)
+    return Plan(plan.scale, plan.seeds, plan.tables, {n: v for n, v in plan.nodes.items() if n in keep},
+                plan.rows, plan.methods)
+
+
 def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log) -> None:
     """Run the plan's nodes in ``jobs`` processes, **seed by seed**: of the nodes whose inputs are
     ready, the lowest seed starts first (then plan order), and only when a process is free, so a
