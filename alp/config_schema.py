@@ -288,6 +288,9 @@ class Reward(Section):
     # Optional (not in _pretrain.yaml) so that the configs without it keep their grid cache keys;
     # a child config adds it (crl_original.yaml).
     views: Optional[Views] = None
+    # crl with a shared backbone: whether the InfoNCE's augmented views update that backbone's
+    # BatchNorm running statistics (unset: update, as before; optional for the cache keys too).
+    view_stats: Optional[Choice("update", "frozen")] = None
 
     @model_validator(mode="after")
     def _shared_is_crl_only(self):

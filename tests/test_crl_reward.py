@@ -111,3 +111,36 @@ def test_crl_original_config_reaches_the_reward_and_bad_views_are_one_line_error
     assert load_config("crl", "smoke")["reward"]["views"] == cfg["reward"]["views"]  # crl has the original's
     with pytest.raises(ConfigError, match=r"reward.views.crop_scale=\[0.9, 0.2\]; valid: low <= high"):
         load_config("crl_original", "smoke", ["reward.views.crop_scale=[0.9,0.2]"])
+
+
+@pytest.mark.parametrize("encoder", ["shared", "momentum"])
+def test_frozen_view_stats_keep_the_shared_backbones_running_statistics(encoder, tmp_path):
+    """reward.view_stats=frozen: the InfoNCE's augmented views still train the shared backbone
+    (its weights get gradients, BatchNorm normalises with the views' batch statistics), but the
+    running statistics the policy acts with stay exactly as they were; unset, they move."""
+    from alp.models.backbone import build_backbone
+
+    def run(view_stats):
+        torch.manual_seed(0)
+        cfg = load_config("crl_alp", "smoke")["reward"] | {"encoder": encoder}
+        if view_stats:
+            cfg["view_stats"] = view_stats
+        backbone = build_backbone("resnet18", 0.125, "bn", True)
+        reward = build_reward_model(cfg, backbone.features_dim, None, backbone, torch.Generator().manual_seed(0))
+        stats = {k: v.clone() for k, v in backbone.state_dict().items() if "running" in k}
+        rgb = torch.randint(0, 256, (6, 48, 64, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(1))
+        out = reward.loss(rgb, None, {})
+        out["loss"].backward()
+        assert sum(p.grad.abs().sum() for p in backbone.parameters() if p.grad is not None) > 0
+        moved = [k for k, v in backbone.state_dict().items() if "running" in k and not torch.equal(v, stats[k])]
+        return moved, out["loss"].item()
+
+    frozen, loss_frozen = run("frozen")
+    assert frozen == []
+    moved, loss_update = run(None)
+    assert len(moved) > 10  # every BatchNorm layer's mean and var
+    assert loss_frozen == pytest.approx(loss_update, rel=1e-6)  # the same loss: only the bookkeeping differs
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("base: crl_alp\nreward: {view_stats: always}\n")
+    with pytest.raises(ConfigError, match=r"reward.view_stats='always'; valid: one of update, frozen"):
+        load_config(str(bad), "smoke")

@@ -10,12 +10,30 @@ are the novelty of the frame an action leads to, r_t = r(o_{t+1}).
 """
 from __future__ import annotations
 
+import contextlib
+
 import torch
 import torch.nn as nn
 
 from alp.models.heads import CRLHead, IDMHead, RNDHead, augment
 from alp.models.policy import encode_rgb
 from alp.rl.storage import idm_windows
+
+
+@contextlib.contextmanager
+def frozen_norm_stats(module: nn.Module):
+    """Inside: BatchNorm layers of ``module`` normalise with batch statistics (train mode) but
+    leave their running statistics as they are (momentum 0), so that frames which the policy
+    never acts on (CRL's augmented views) do not move the statistics it acts with."""
+    bns = [m for m in module.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    saved = [m.momentum for m in bns]
+    for m in bns:
+        m.momentum = 0.0
+    try:
+        yield
+    finally:
+        for m, mom in zip(bns, saved):
+            m.momentum = mom
 
 
 def to_chw_float(rgb: torch.Tensor) -> torch.Tensor:
@@ -147,7 +165,7 @@ class CRLReward(nn.Module):
     def __init__(self, features_dim: int, hidden: int = 128, out_dim: int = 128, temperature: float = 0.07,
                  encoder: nn.Module | None = None, shared_encoder: nn.Module | None = None,
                  generator: torch.Generator | None = None, train_shared: bool = False,
-                 views: dict | None = None):
+                 views: dict | None = None, view_stats: str = "update"):
         super().__init__()
         self.head = CRLHead(features_dim, hidden, out_dim, temperature)
         self.view_args = view_arguments(views)
@@ -157,6 +175,12 @@ class CRLReward(nn.Module):
         self._shared = [shared_encoder] if shared_encoder is not None else []
         self.train_shared = bool(train_shared and shared_encoder is not None)
         self.generator = generator
+        # "frozen": the InfoNCE's passes of augmented views through the *shared* backbone keep
+        # its BatchNorm running statistics, which the policy acts with (issue 11; an own
+        # encoder is only ever run on views, so it keeps "update").
+        if view_stats not in ("update", "frozen"):
+            raise ValueError(f"reward.view_stats {view_stats!r}; valid: update, frozen")
+        self.view_stats = view_stats
 
     def shared_parameters(self) -> list[nn.Parameter]:
         """Parameters outside this module that the reward loss trains (the shared backbone)."""
@@ -190,7 +214,9 @@ class CRLReward(nn.Module):
             was_training = enc.training
             enc.train()
             v1, v2 = self.views(rgb)
-            f1, f2 = self._encode(v1, grad=True), self._encode(v2, grad=True)
+            freeze = self.encoder is None and self.view_stats == "frozen"
+            with frozen_norm_stats(enc) if freeze else contextlib.nullcontext():
+                f1, f2 = self._encode(v1, grad=True), self._encode(v2, grad=True)
             enc.train(was_training)
         return self.head.loss(f1, f2)
 
@@ -219,9 +245,9 @@ class MomentumCRLReward(CRLReward):
 
     def __init__(self, features_dim: int, hidden: int, out_dim: int, temperature: float,
                  policy_backbone: nn.Module, momentum: float, generator: torch.Generator | None = None,
-                 views: dict | None = None):
+                 views: dict | None = None, view_stats: str = "update"):
         super().__init__(features_dim, hidden, out_dim, temperature, None, policy_backbone, generator,
-                         train_shared=True, views=views)
+                         train_shared=True, views=views, view_stats=view_stats)
         from alp.rl.contrastive import MomentumEncoder
         self.momentum = MomentumEncoder(policy_backbone, momentum)
 
@@ -344,7 +370,8 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
             return MomentumRNDReward(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], policy_backbone, m)
         if kind == "crl":
             return MomentumCRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"],
-                                     policy_backbone, m, generator, views=cfg.get("views"))
+                                     policy_backbone, m, generator, views=cfg.get("views"),
+                                     view_stats=cfg.get("view_stats") or "update")
     if kind == "rnd" and cfg["encoder"] == "shared":
         # the RND error on a trained backbone can be driven to 0 by making its features constant
         raise UserError("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
@@ -357,5 +384,5 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
         enc = make_backbone() if own else None
         return CRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"], enc,
                          None if own else policy_backbone, generator, train_shared=cfg["encoder"] == "shared",
-                         views=cfg.get("views"))
+                         views=cfg.get("views"), view_stats=cfg.get("view_stats") or "update")
     raise UserError(f"unknown reward.type {kind!r}; valid: rnd, crl, none")

@@ -135,12 +135,17 @@ class PPO:
         self.aux_losses.train()
         sums: dict[str, float] = {}
         count = 0
+        first_kl = None
         inputs = None if self.legacy_update else self.prepare_inputs(storage.obs)
         for _ in range(self.epochs):
             for batch in storage.recurrent_minibatches(advantages, returns, self.num_minibatches, generator):
                 if inputs is not None:
                     batch["inputs"] = inputs[:, batch["env_idx"]]
                 loss, metrics = self.minibatch_loss(batch, clip)
+                if first_kl is None:
+                    # before any step: the gap between the policy that acted (eval mode, running
+                    # BatchNorm statistics) and the one PPO differentiates (batch statistics)
+                    first_kl = float(metrics["ppo/approx_kl"])
                 if not torch.isfinite(loss):
                     raise NonFiniteLoss(f"PPO loss is {loss.item()} "
                                         f"({', '.join(f'{k}={v.item():.4g}' for k, v in metrics.items())})")
@@ -154,4 +159,7 @@ class PPO:
                 for k, v in metrics.items():
                     sums[k] = sums.get(k, 0.0) + float(v)
                 count += 1
-        return {k: v / max(count, 1) for k, v in sums.items()}
+        out = {k: v / max(count, 1) for k, v in sums.items()}
+        if first_kl is not None:
+            out["ppo/approx_kl_first"] = first_kl
+        return out
