@@ -110,6 +110,14 @@ def test_bad_overrides_and_weights_are_one_line_errors(tmp_path):
         Planner("smoke", 1, tmp_path, weights={"imagenet": str(tmp_path / "none.pth")})
 
 
+def test_dry_run_lists_the_nodes_and_writes_nothing(tmp_path):
+    cache = tmp_path / "cache"
+    r = _alp(*GRID, "--cache", str(cache), "--results", str(tmp_path / "results"), *SMALL, "--dry-run")
+    listed = {ln.split()[2] for ln in r.stdout.splitlines() if ln.startswith("  to run ")}
+    assert listed == T3_NODES
+    assert not cache.exists() and not (tmp_path / "results").exists()
+
+
 # ----------------------------------------------------------------------------- the real grid
 
 

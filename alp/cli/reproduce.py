@@ -93,9 +93,9 @@ def run_reproduce(args) -> int:
     else:
         to_run = plan
     if args.dry_run:
-        from alp.reproduce.launch import _prepare
+        from alp.reproduce.launch import finished
 
-        done = _prepare(to_run, cache.resolve())
+        done = finished(to_run, cache.resolve())
         for name, n in to_run.nodes.items():
             print(f"  {'cached ' if done[name] else 'to run '} {name}  [{n.key}]")
         return 0

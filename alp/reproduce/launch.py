@@ -63,16 +63,20 @@ def run_node_process(cache: str, node_dir: str) -> tuple[bool, str, float]:
     return False, f"exit {rc}: " + " | ".join(tail), time.time() - t0
 
 
+def finished(plan: Plan, cache: Path) -> dict[str, bool]:
+    """Which nodes the cache holds a result for; writes nothing (``--dry-run``)."""
+    return {name: (cache / n.dir).is_dir() and read_result(cache / n.dir, n.key) is not None
+            for name, n in plan.nodes.items()}
+
+
 def _prepare(plan: Plan, cache: Path) -> dict[str, bool]:
     """Write each node's node.json; return which nodes are done already."""
-    done = {}
-    for name, n in plan.nodes.items():
+    for n in plan.nodes.values():
         d = cache / n.dir
         d.mkdir(parents=True, exist_ok=True)
         if not (d / "node.json").is_file() or json.loads((d / "node.json").read_text()) != n.to_json():
             write_json(n.to_json(), d / "node.json")
-        done[name] = read_result(d, n.key) is not None
-    return done
+    return finished(plan, cache)
 
 
 def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", log=print,
