@@ -176,6 +176,16 @@ def test_grid_runs_then_is_served_from_the_cache(grid):
     published = results.parent / "published"
     _alp(*GRID, "--cache", str(cache), "--results", str(published), *SMALL, "--publish-only")
     assert _last_run(cache)["executed"] == [] and _numbers(published / "report.md") == _numbers(results / "report.md")
+    # --keep-published leaves a node published under the same key (another machine's numbers) alone.
+    node = published / "nodes" / "evaluate__depth__rnd_alp_on_rnd_alp__s0__test.json"
+    other = json.loads(node.read_text())
+    other["summary"]["metrics"]["rmse"] = 9.876
+    node.write_text(json.dumps(other))
+    _alp(*GRID, "--cache", str(cache), "--results", str(published), *SMALL, "--publish-only", "--keep-published")
+    assert json.loads(node.read_text())["summary"]["metrics"]["rmse"] == 9.876
+    assert "9.876" in (published / "report.md").read_text()
+    _alp(*GRID, "--cache", str(cache), "--results", str(published), *SMALL, "--publish-only")
+    assert json.loads(node.read_text())["summary"]["metrics"]["rmse"] != 9.876
 
 
 def test_changed_config_redoes_exactly_its_dependents(grid, tmp_path):

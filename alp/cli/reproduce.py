@@ -103,18 +103,19 @@ def run_reproduce(args) -> int:
     plan_json = plan_to_json(plan)
     # The plan first, then each node's small result as it finishes: an interrupted run's results
     # dir already holds what it finished (`--report-only` reports it).
-    sync_results(plan_json, cache.resolve(), results)
+    keep = args.keep_published
+    sync_results(plan_json, cache.resolve(), results, keep_published=keep)
     if args.publish_only:  # what the cache has finished, into --results, without running anything
         md, html = build_report(results)
         print(f"alp reproduce: the cache's finished nodes of this plan copied to {results}; report: {md} ({html})")
         return 0
     summary = run_plan(to_run, cache.resolve(), jobs=args.jobs, launcher=args.launcher,
-                       on_done=lambda name: sync_node(name, plan_json["nodes"][name], cache.resolve(), results))
+                       on_done=lambda name: sync_node(name, plan_json["nodes"][name], cache.resolve(), results, keep))
     run = {**summary.to_json(), "jobs": args.jobs, "launcher": args.launcher, "cache": str(cache.resolve())}
     from alp.reproduce.node import write_json
 
     write_json(run, cache / "last_run.json")
-    sync_results(plan_json, cache.resolve(), results, run)
+    sync_results(plan_json, cache.resolve(), results, run, keep_published=keep)
     md, html = build_report(results)
     print(f"alp reproduce ({args.scale}, {seeds} seed(s)): {len(summary.executed)} nodes run, "
           f"{len(summary.cached)} from the cache, {len(summary.failed)} failed, {len(summary.skipped)} skipped "
@@ -149,6 +150,9 @@ def add_commands(sub) -> None:
     p.add_argument("--publish-only", action="store_true",
                    help="run nothing: copy the finished nodes of this plan from the cache into --results and "
                         "rebuild the report (e.g. a grid run elsewhere, published into docs/)")
+    p.add_argument("--keep-published", action="store_true",
+                   help="leave the nodes --results already holds under the same key (a seed published from "
+                        "another machine) instead of replacing them with this cache's rerun")
     p.add_argument("--jobs", type=int, default=1, help="nodes run at once (processes)")
     p.add_argument("--launcher", choices=LAUNCHERS, default="local",
                    help="local processes, or Ray tasks (a Ray cluster from RAY_ADDRESS, else a local one)")

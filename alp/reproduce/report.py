@@ -42,13 +42,24 @@ def find_paper_csv() -> Path | None:
     return p if p.is_file() else None
 
 
-def sync_node(name: str, node: dict, cache: Path, results: Path) -> bool:
-    """Copy one finished node's result and files from the cache into ``results``; False if unfinished."""
+def sync_node(name: str, node: dict, cache: Path, results: Path, keep_published: bool = False) -> bool:
+    """Copy one finished node's result and files from the cache into ``results``; False if unfinished.
+
+    ``keep_published``: a node that ``results`` already holds under the same key stays as it is.
+    The same key can give other numbers on another machine (docs/results-cpu.md), and rows of the
+    published seed were fine-tuned on the published node, not on this cache's rerun of it."""
     from alp.reproduce.node import read_result, write_json
 
     res = read_result(cache / node["dir"], node["key"])
     if res is None:
         return False
+    published = results / "nodes" / f"{flat(name)}.json"
+    if keep_published and published.is_file():
+        try:
+            if json.loads(published.read_text()).get("key") == node["key"]:
+                return True
+        except (OSError, ValueError):
+            pass  # unreadable: replace it
     (results / "nodes").mkdir(parents=True, exist_ok=True)
     (results / "figures").mkdir(parents=True, exist_ok=True)
     for f in res.get("files", []):
@@ -59,13 +70,14 @@ def sync_node(name: str, node: dict, cache: Path, results: Path) -> bool:
     return True
 
 
-def sync_results(plan_json: dict, cache: Path, results: Path, run: dict | None = None) -> None:
+def sync_results(plan_json: dict, cache: Path, results: Path, run: dict | None = None,
+                 keep_published: bool = False) -> None:
     """Copy each finished node's result into ``results``, with the plan (and the last run's summary)."""
     from alp.reproduce.node import write_json
 
     results.mkdir(parents=True, exist_ok=True)
     for name, n in plan_json["nodes"].items():
-        sync_node(name, n, cache, results)
+        sync_node(name, n, cache, results, keep_published)
     write_json(plan_json, results / "plan.json")
     if run is not None:
         write_json(run, results / "run.json")
