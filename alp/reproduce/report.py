@@ -50,16 +50,16 @@ def sync_node(name: str, node: dict, cache: Path, results: Path, keep_published:
     published seed were fine-tuned on the published node, not on this cache's rerun of it."""
     from alp.reproduce.node import read_result, write_json
 
-    res = read_result(cache / node["dir"], node["key"])
-    if res is None:
-        return False
     published = results / "nodes" / f"{flat(name)}.json"
-    if keep_published and published.is_file():
+    if keep_published and published.is_file():  # checked first: a kept node needs no cache read
         try:
             if json.loads(published.read_text()).get("key") == node["key"]:
                 return True
         except (OSError, ValueError):
             pass  # unreadable: replace it
+    res = read_result(cache / node["dir"], node["key"])
+    if res is None:
+        return False
     (results / "nodes").mkdir(parents=True, exist_ok=True)
     (results / "figures").mkdir(parents=True, exist_ok=True)
     for f in res.get("files", []):

@@ -362,6 +362,7 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
     from alp.errors import UserError
 
     own = cfg["encoder"] == "own"
+    view_stats = cfg.get("view_stats") or "update"  # optional key: unset keeps the old behaviour
     if cfg["encoder"] not in ("own", "policy", "shared", "momentum"):
         raise UserError(f"reward.encoder {cfg['encoder']!r}; valid: own, policy, shared, momentum")
     if cfg["encoder"] == "momentum":  # contrastive ALP (appendix C): the reward reads a momentum copy
@@ -371,7 +372,7 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
         if kind == "crl":
             return MomentumCRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"],
                                      policy_backbone, m, generator, views=cfg.get("views"),
-                                     view_stats=cfg.get("view_stats") or "update")
+                                     view_stats=view_stats)
     if kind == "rnd" and cfg["encoder"] == "shared":
         # the RND error on a trained backbone can be driven to 0 by making its features constant
         raise UserError("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
@@ -384,5 +385,5 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
         enc = make_backbone() if own else None
         return CRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"], enc,
                          None if own else policy_backbone, generator, train_shared=cfg["encoder"] == "shared",
-                         views=cfg.get("views"), view_stats=cfg.get("view_stats") or "update")
+                         views=cfg.get("views"), view_stats=view_stats)
     raise UserError(f"unknown reward.type {kind!r}; valid: rnd, crl, none")
