@@ -107,8 +107,8 @@ def test_crl_original_config_reaches_the_reward_and_bad_views_are_one_line_error
     reward = build_reward_model(cfg["reward"], 32, lambda: torch.nn.Linear(1, 32), None)
     assert reward.view_args == {"scale": (0.3, 1.0), "jitter": 1.2, "jitter_p": 0.8, "greyscale_p": 0.2}
     assert cfg["reward"]["lr"] == 1e-5
-    assert "views" not in load_config("crl_alp", "smoke")["reward"]  # crl_alp keeps the default views
-    assert load_config("crl", "smoke")["reward"]["views"] == cfg["reward"]["views"]  # crl has the original's
+    for name in ("crl", "crl_alp", "crl_alp_original"):  # every CRL exploration method has the original's views
+        assert load_config(name, "smoke")["reward"]["views"] == cfg["reward"]["views"], name
     with pytest.raises(ConfigError, match=r"reward.views.crop_scale=\[0.9, 0.2\]; valid: low <= high"):
         load_config("crl_original", "smoke", ["reward.views.crop_scale=[0.9,0.2]"])
 

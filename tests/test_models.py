@@ -145,10 +145,25 @@ def test_rnd_alp_reward_loss_does_not_reach_shared_backbone():
     assert _grad_norm(nets.reward_model.head) > 0
 
 
-def test_crl_alp_contrastive_loss_trains_the_shared_backbone():
+def test_crl_alp_backbone_gets_ppo_and_idm_and_its_reward_network_only_the_infonce():
+    """crl_alp as the paper's Algorithm 1: M_repr from PPO and the IDM, the reward network (CRL's own
+    encoder) from its InfoNCE alone."""
     from alp.rl.intrinsic import RewardTrainer
 
+    g = _ppo_and_idm_grads("crl_alp")
+    assert g["ppo"][0] > 0 and g["idm"][0] > 0
     nets = build_networks(load_config("crl_alp", "smoke"))
+    obs = torch.randint(0, 255, (6, 32, 40, 3), dtype=torch.uint8)
+    nets.reward_model.loss(obs, nets.actor_critic.encode(obs), {})["loss"].backward()
+    assert _grad_norm(nets.actor_critic.backbone) == 0.0 and _grad_norm(nets.reward_model) > 0
+    backbone_ids = {id(p) for p in nets.actor_critic.backbone.parameters()}
+    assert not backbone_ids & {id(p) for p in RewardTrainer(nets.reward_model).params}
+
+
+def test_crl_alp_original_contrastive_loss_trains_the_shared_backbone():
+    from alp.rl.intrinsic import RewardTrainer
+
+    nets = build_networks(load_config("crl_alp_original", "smoke"))
     obs = torch.randint(0, 255, (6, 32, 40, 3), dtype=torch.uint8)
     feats = nets.actor_critic.encode(obs)
     r, cache = nets.reward_model.rewards(obs, feats)

@@ -14,7 +14,7 @@ def add_commands(sub) -> None:
                                    "random, rnd_alp_pg, rnd_alp_idm, ppo_sf, map_explorer (an occupancy-map frontier explorer "
                                    "like ANS; a labelled dataset, no repr.pt). Contrastive ALP (appendix C): "
                                    "rnd_alp_cpc, crl_alp_simclr. Variants: crl_original (CRL's own encoder lr "
-                                   "1e-5), crl_alp_original (the original CRL views). Contrastive baselines on the frames "
+                                   "1e-5), crl_alp_original (CRL-ALP whose InfoNCE also trains the shared backbone). Contrastive baselines on the frames "
                                    "an exploration run recorded (record_frames.enabled=true): simclr, cpc, e.g. "
                                    "`alp pretrain --config simclr data.frames=RUN_DIR` (--max-updates counts "
                                    "their optimiser steps). Multi-process DD-PPO: "

@@ -1,7 +1,7 @@
-# CRL-ALP with the original CRL code's views (crop scale 0.3-1, colour jitter 1.2, greyscale
-# 0.2). At cpu scale (2 seeds, reward.lr=1e-4) its policy collapsed to "forward" (98 % of
-# actions) and covered less than random, so `crl_alp` keeps alp's first views
-# (docs/baselines.md, "CRL's views").
+# CRL-ALP as alp shipped it before session 9: the InfoNCE trains the shared backbone too
+# (reward.encoder=shared, its reward optimiser steps M_repr besides PPO's), with the original CRL
+# code's views. At cpu scale its policy drifted to "forward" on most runs and covered less than
+# random (docs/baselines.md, "CRL's views" and "Why crl_alp drifts to forward"). Kept to rerun
+# those measurements; `crl_alp` reads its reward from CRL's own encoder.
 base: crl_alp
-reward:
-  views: {crop_scale: [0.3, 1.0], jitter: 1.2, jitter_p: 0.8, greyscale: 0.2}
+reward: {encoder: shared}

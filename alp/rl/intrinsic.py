@@ -1,11 +1,12 @@
 """Intrinsic rewards (RND, CRL), their running-std normaliser, and the IDM auxiliary loss.
 
 A reward model either owns a backbone (``reward.encoder=own``: the ``rnd``/``crl``
-baselines, a separate network trained only by the reward loss), reads the policy
-backbone's detached features (``policy``: ``rnd_alp``, the reward loss trains only its
-heads, so ``M_repr`` gets gradient from PPO and IDM alone), or trains the shared backbone
-too (``shared``: ``crl_alp``, whose InfoNCE is a representation objective like IDM, so
-every objective trains the same backbone as the paper has it). Rewards
+baselines and ``crl_alp``, a separate network trained only by the reward loss), reads the
+policy backbone's detached features (``policy``: ``rnd_alp``, the reward loss trains only its
+heads, so ``M_repr`` gets gradient from PPO and IDM alone), trains the shared backbone too
+(``shared``: ``crl_alp_original``, whose InfoNCE then also trains ``M_repr``; its reward came
+to pay for one action and the policy collapsed, docs/baselines.md), or reads a momentum copy
+of it (``momentum``: ``crl_alp_simclr``). Rewards
 are the novelty of the frame an action leads to, r_t = r(o_{t+1}).
 """
 from __future__ import annotations
