@@ -39,6 +39,8 @@ def test_fixed_episodes_are_reproducible_and_pair_up(smoke_run):
     assert [e["coverage"] for e in a["episodes"]] == [e["coverage"] for e in b["episodes"]]
     assert len(a["episodes"]) == 4 and all(0 < e["coverage"] <= 1 and e["steps"] == 40 for e in a["episodes"])
     assert {e["scene"] for e in a["episodes"]} == set(SCENES.split(","))
+    assert all(sum(e["actions"]) == e["steps"] and 0 <= e["repeats"] <= e["steps"] - 1 for e in a["episodes"])
+    assert a["repeat_rate"] == b["repeat_rate"] and sum(a["action_shares"]) == pytest.approx(1, abs=1e-3)
     start = evaluate_policy(smoke_run, checkpoint="start", **kw)
     # same scenes and starts: the first pose of each path is the same for both policies
     for sa, ss in zip(a["trajectories"].values(), start["trajectories"].values()):
@@ -59,3 +61,15 @@ def test_episodes_with_other_starts_do_not_pair(smoke_run):
     alone = evaluate_policy(smoke_run, split="freedoom2:MAP03", **kw)
     with pytest.raises(UserError, match="share no episodes"):
         paired(alone, both)
+
+
+def test_action_stats_known_answer():
+    """Two episodes: F F L R (one repeat) and L L L (two repeats)."""
+    from alp.rl.evaluate import action_stats
+
+    eps = [{"actions": [2, 1, 1], "repeats": 1}, {"actions": [0, 3, 0], "repeats": 2}]
+    out = action_stats(eps)
+    assert out["action_shares"] == [round(2 / 7, 4), round(4 / 7, 4), round(1 / 7, 4)]
+    assert out["repeat_rate"] == round(3 / 5, 4)  # 3 transitions + 2 transitions
+    assert out["repeat_rate_if_independent"] == round((4 + 16 + 1) / 49, 4)  # the pooled shares squared
+    assert out["one_action_episodes"] == 1  # L L L; F F L R's largest share is 1/2

@@ -55,6 +55,8 @@ def test_coverage_beats_random_on_fixed_episodes(tmp_path):
     # (protocol v2) made several times larger than 160 steps can cover.
     assert ex["mean"] > 1.5 * rnd["mean"], (ex["mean"], rnd["mean"])
     assert set(ex["occupancy"]) == set(SCENES.split(","))
+    # the uniform random policy repeats its previous action a third of the time (477 transitions)
+    assert abs(rnd["repeat_rate"] - 1 / 3) < 0.1 and abs(rnd["repeat_rate_if_independent"] - 1 / 3) < 0.05
 
 
 def test_pretrain_collects_a_dataset_and_resumes_exactly(tmp_path):

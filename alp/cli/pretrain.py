@@ -109,6 +109,11 @@ def run_eval_policy(args) -> int:
                              title=f"{res['method']} on {scene}, episode 0")
     print(f"alp eval-policy: {res['method']} {args.checkpoint} on {len(res['episodes'])} {args.split} episodes: "
           f"mean coverage {res['mean']:.3f} ± {res['sem']:.3f} -> {out}, {png}")
+    if "action_shares" in res:
+        print(f"  actions (forward / left / right): {' / '.join(f'{v:.2f}' for v in res['action_shares'])}; "
+              f"repeats the previous action {res['repeat_rate']:.2f} "
+              f"({res['repeat_rate_if_independent']:.2f} with these shares and no memory); "
+              f"{res['one_action_episodes']} of {len(res['episodes'])} episodes > 80 % one action")
     if args.against:
         try:
             other = json.loads(Path(args.against).read_text())

@@ -8,7 +8,12 @@ two runs, or one run's first and last policy (``--checkpoint start|final``), can
 compared episode by episode, on the train scenes or on the unseen test scenes.
 
 Coverage is ``CoverageTracker``'s (share of reachable floor within 64 units of the
-path), as logged during training.
+path), as logged during training. Each episode also counts its actions and how often an
+action repeats the one before: a policy that keeps doing what it just did (a habit the
+previous-action input and the recurrent state make easy) repeats more often than its
+action shares alone would give (``repeat_rate`` against ``repeat_rate_if_independent``;
+1/3 each for the uniform random policy), and ``one_action_episodes`` counts the episodes
+it spent almost entirely on one action.
 """
 from __future__ import annotations
 
@@ -21,6 +26,7 @@ import yaml
 from tqdm import tqdm
 
 from alp.errors import UserError
+from alp.protocol import NUM_ACTIONS
 
 CHECKPOINTS = ("final", "start")
 
@@ -106,14 +112,16 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
             for s, spec in enumerate(specs):
                 for i, pose in enumerate(eval_poses(spec.name, s, episodes_per_scene, seed)):
                     obs, info = env.reset(options={"scene": spec.name, "pose": pose, "engine_seed": i})
-                    path = run_episode(env, actor, obs, info, steps)
+                    path, actions = run_episode(env, actor, obs, info, steps)
                     if explorers is not None and i == 0:
                         occupancy[spec.name] = (explorers.explorers[0].map, path[:, :2])
                     tracker = CoverageTracker(spec.name)
                     for p in path:
                         tracker.update(p)
                     episodes.append({"scene": spec.name, "index": i, "start": [float(v) for v in path[0]],
-                                     "coverage": tracker.coverage, "steps": len(path) - 1})
+                                     "coverage": tracker.coverage, "steps": len(path) - 1,
+                                     "actions": np.bincount(actions, minlength=NUM_ACTIONS).tolist(),
+                                     "repeats": int((actions[1:] == actions[:-1]).sum())})
                     trajectories.setdefault(spec.name, []).append(path)
                     bar.update(1)
     finally:
@@ -122,13 +130,32 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     return {"run": str(run_dir), "method": cfg.get("name"), "checkpoint": checkpoint, "split": split,
             "seed": seed, "episodes_per_scene": episodes_per_scene, "max_steps": steps,
             "mean": float(cov.mean()), "sem": float(cov.std(ddof=1) / np.sqrt(len(cov))) if len(cov) > 1 else 0.0,
-            "episodes": episodes, "trajectories": trajectories, "occupancy": occupancy}
+            **action_stats(episodes), "episodes": episodes, "trajectories": trajectories, "occupancy": occupancy}
+
+
+def action_stats(episodes: list[dict], one_action: float = 0.8) -> dict:
+    """Pooled over episodes: each action's share; the share of steps that repeat the previous
+    action, against what a memoryless policy with the same shares would repeat (sum of the
+    squared shares); and how many episodes one action takes more than ``one_action`` of (a
+    policy that locks into spinning or running in some episodes)."""
+    if not episodes:
+        return {}
+    counts = np.array([e["actions"] for e in episodes], dtype=float)  # [E, A]
+    pairs = counts.sum(1) - 1  # transitions per episode
+    if pairs.sum() <= 0:
+        return {}
+    shares = counts.sum(0) / counts.sum()
+    return {"action_shares": shares.round(4).tolist(),
+            "repeat_rate": round(sum(e["repeats"] for e in episodes) / float(pairs.sum()), 4),
+            "repeat_rate_if_independent": round(float((shares ** 2).sum()), 4),
+            "one_action_episodes": int((counts.max(1) > one_action * counts.sum(1)).sum())}
 
 
 def run_episode(env, actor, obs: dict, info: dict, steps: int) -> np.ndarray:
     """Act in one env (just reset to ``obs``, ``info``) for up to ``steps`` steps with the
-    trainer's acting convention (``alp.rl.sampler.Actor``); returns the path of poses ``[L, 3]`` (start included)."""
-    path = [info["pose"]]
+    trainer's acting convention (``alp.rl.sampler.Actor``); returns the path of poses ``[L, 3]``
+    (start included) and the actions taken ``[L - 1]`` (int)."""
+    path, actions = [info["pose"]], []
     actor.episode_start(0, info.get("depth"), info["pose"])
     prev, mask, state = actor.first_inputs(1)
     for _ in range(steps):
@@ -136,11 +163,12 @@ def run_episode(env, actor, obs: dict, info: dict, steps: int) -> np.ndarray:
         action, _, _, state = actor.act(feats, prev, state, mask, slice(0, 1))
         obs, _, term, trunc, info = env.step(int(action[0]))
         path.append(info["pose"])
+        actions.append(int(action[0]))
         actor.observe(0, info.get("depth"), info["pose"], info.get("blocked"))  # the last frame too (its map)
         if term or trunc:
             break
         prev, mask = actor.next_inputs(action, torch.zeros(1))
-    return np.stack(path)
+    return np.stack(path), np.asarray(actions, dtype=np.int64)
 
 
 def paired(a: dict, b: dict) -> dict:
