@@ -239,6 +239,9 @@ class PPO(Section):
     max_grad_norm: Float(gt=0)
     clip_value_loss: Bool
     normalize_rewards: Choice("rewards", "returns", "centered", False)
+    # Advantages standardised per minibatch, as most PPO implementations do; unset: not (DD-PPO,
+    # the original CRL). Optional so that no config's grid cache key moves (issue 11, session 9).
+    normalize_advantages: Optional[Bool] = None
 
 
 class IDM(Section):

@@ -175,6 +175,25 @@ def test_crl_alp_original_contrastive_loss_trains_the_shared_backbone():
     assert backbone_ids <= {id(p) for p in trainer.params}, "its optimiser steps the shared backbone"
 
 
+def test_normalized_advantages_make_the_policy_loss_blind_to_their_offset_and_scale(tmp_path):
+    """ppo.normalize_advantages: advantages A and 3A + 5 give the same loss; unset, they do not."""
+    from alp.rl.ppo import PPO
+
+    cfg = load_config("crl_alp", "smoke")
+    nets = build_networks(cfg)
+    batch = _batch(cfg)
+    shifted = batch | {"advantages": 3 * batch["advantages"] + 5}
+    with torch.no_grad():
+        for normalize, same in ((True, True), (False, False)):
+            ppo = PPO(nets.actor_critic, {}, normalize_advantages=normalize)
+            a, b = ppo.minibatch_loss(batch, 0.1)[0], ppo.minibatch_loss(shifted, 0.1)[0]
+            assert torch.allclose(a, b, atol=1e-5) == same, (normalize, a, b)
+    on = tmp_path / "on.yaml"  # an optional key: set in a config file, not as key=value
+    on.write_text("base: crl_alp\nppo: {normalize_advantages: true}\n")
+    assert PPO.from_config(load_config(str(on), "smoke")["ppo"], nets.actor_critic, {}, {}).normalize_advantages
+    assert not PPO.from_config(cfg["ppo"], nets.actor_critic, {}, {}).normalize_advantages
+
+
 def test_rnd_cannot_train_a_shared_backbone():
     with pytest.raises(UserError, match="reward.encoder=shared is for crl"):
         build_networks(load_config("rnd_alp", "smoke", ["reward.encoder=shared"]))

@@ -36,8 +36,13 @@ class PPO:
                  aux_coefs: dict[str, float] | None = None, lr: float = 2.5e-4, eps: float = 1e-5,
                  epochs: int = 4, num_minibatches: int = 2, value_coef: float = 0.5,
                  entropy_coef: float = 0.01, max_grad_norm: float = 0.5, clip_value_loss: bool = True,
-                 grad_hook: Callable[[list[nn.Parameter]], None] | None = None, legacy_update: bool = False):
+                 grad_hook: Callable[[list[nn.Parameter]], None] | None = None, legacy_update: bool = False,
+                 normalize_advantages: bool = False):
         self.actor_critic = actor_critic
+        # Standardising each minibatch's advantages removes their common offset: with raw
+        # advantages, an offset of either sign raises (or lowers) whatever action was sampled,
+        # and a positive one lets the most frequent action take over (docs/baselines.md).
+        self.normalize_advantages = bool(normalize_advantages)
         # legacy_update (config ``speed.legacy_update``): the pre-issue-10 path, kept so that
         # ``alp bench pretrain`` can time old and new side by side. The new path computes the
         # same function: each frame's normalised, pooled input once per update instead of once
@@ -64,7 +69,8 @@ class PPO:
         ppo = cls(actor_critic, aux_losses, aux_coefs, lr=cfg["lr"], eps=cfg["eps"], epochs=cfg["epochs"],
                   num_minibatches=cfg["num_minibatches"], value_coef=cfg["value_coef"],
                   entropy_coef=cfg["entropy_coef"], max_grad_norm=cfg["max_grad_norm"],
-                  clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook, legacy_update=legacy_update)
+                  clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook, legacy_update=legacy_update,
+                  normalize_advantages=bool(cfg.get("normalize_advantages")))
         ppo.clip0, ppo.lr_anneal, ppo.clip_anneal = cfg["clip"], cfg["lr_anneal"], cfg["clip_anneal"]
         return ppo
 
@@ -89,7 +95,9 @@ class PPO:
         log_probs, values, entropy = ac.evaluate_actions(
             feats[:-1], batch["prev_actions"][:-1], batch["state"], batch["masks"][:-1], batch["actions"])
         ratio = torch.exp(log_probs - batch["log_probs"])
-        adv = batch["advantages"]  # not normalised (DD-PPO)
+        adv = batch["advantages"]  # not normalised by default (DD-PPO)
+        if self.normalize_advantages:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         policy_loss = -torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
         if self.clip_value_loss:
             v_clipped = batch["values"] + (values - batch["values"]).clamp(-clip, clip)
