@@ -141,17 +141,17 @@ def action_stats(episodes: list[dict], one_action: float = 0.8) -> dict:
     if not episodes:
         return {}
     counts = np.array([e["actions"] for e in episodes], dtype=float)  # [E, A]
-    pairs = counts.sum(1) - 1  # transitions per episode
-    if pairs.sum() <= 0:
+    transitions = counts.sum() - len(episodes)  # each episode's steps minus one
+    if transitions <= 0:
         return {}
     shares = counts.sum(0) / counts.sum()
     return {"action_shares": shares.round(4).tolist(),
-            "repeat_rate": round(sum(e["repeats"] for e in episodes) / float(pairs.sum()), 4),
+            "repeat_rate": round(sum(e["repeats"] for e in episodes) / float(transitions), 4),
             "repeat_rate_if_independent": round(float((shares ** 2).sum()), 4),
             "one_action_episodes": int((counts.max(1) > one_action * counts.sum(1)).sum())}
 
 
-def run_episode(env, actor, obs: dict, info: dict, steps: int) -> np.ndarray:
+def run_episode(env, actor, obs: dict, info: dict, steps: int) -> tuple[np.ndarray, np.ndarray]:
     """Act in one env (just reset to ``obs``, ``info``) for up to ``steps`` steps with the
     trainer's acting convention (``alp.rl.sampler.Actor``); returns the path of poses ``[L, 3]``
     (start included) and the actions taken ``[L - 1]`` (int)."""
