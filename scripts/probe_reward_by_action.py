@@ -29,12 +29,13 @@ ACTIONS = ("forward", "left", "right")
 
 
 def random_walk(env_cfg: dict, steps: int, seed: int = 7):
-    """-> frames ``[steps, H, W, 3]`` uint8, the action before each ``[steps]``, centre depth (m)."""
+    """-> frames ``[steps, H, W, 3]`` uint8, the action before each ``[steps]``, centre depth (m),
+    and each frame's (scene, x, y) in map units."""
     from alp.envs import make_env
 
     env = make_env(env_cfg, seed=seed)
     rng = np.random.default_rng(seed)
-    frames, acts, near = [], [], []
+    frames, acts, near, where = [], [], [], []
     env.reset(seed=seed)
     for _ in range(steps):
         a = int(rng.integers(len(ACTIONS)))
@@ -44,10 +45,11 @@ def random_walk(env_cfg: dict, steps: int, seed: int = 7):
         frames.append(obs["rgb"])
         acts.append(a)
         near.append(float(np.median(d[h // 3:2 * h // 3, w // 3:2 * w // 3])))
+        where.append((info["scene"], float(info["pose"][0]), float(info["pose"][1])))
         if term or trunc:
             env.reset()
     env.close()
-    return torch.from_numpy(np.stack(frames)), np.array(acts), np.array(near)
+    return torch.from_numpy(np.stack(frames)), np.array(acts), np.array(near), where
 
 
 def linear_probe(x: np.ndarray, y: np.ndarray, epochs: int = 500) -> float:
@@ -82,7 +84,7 @@ def main(argv=None) -> int:
     if cfg["reward"]["type"] != "crl":
         raise SystemExit(f"{args.run}: reward.type={cfg['reward']['type']!r}; valid: a crl run")
     blob = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=False)
-    frames, acts, near = random_walk(cfg["env"], args.steps)
+    frames, acts, near, _ = random_walk(cfg["env"], args.steps)
     out = {"run": str(args.run), "update": blob.get("update"), "steps": args.steps}
 
     torch.manual_seed(int(cfg["seed"]))
