@@ -67,14 +67,14 @@ def auc(pos: np.ndarray, neg: np.ndarray) -> float:
 
 def rewards(nets, kind: str, frames: torch.Tensor) -> np.ndarray:
     """Raw rewards ``[N]`` of frames ``[N, H, W, 3]`` uint8 (CRL: the mean of 4 view draws)."""
-    draws = 4 if kind == "crl" else 1  # RND's error has no random views
     nets.reward_model.generator = torch.Generator().manual_seed(0)
-    out = []
     with torch.no_grad():
-        for _ in range(draws):
-            r = [nets.reward_model.rewards(f, nets.actor_critic.encode(f))[0] for f in frames.split(256)]
-            out.append(torch.cat(r))
-    return torch.stack(out).mean(0).numpy()
+        if kind == "rnd":  # one draw (its error has no random views), on the policy's features if it reads them
+            return torch.cat([nets.reward_model.rewards(f, nets.actor_critic.encode(f))[0]
+                              for f in frames.split(256)]).numpy()
+        # CRL reads only its views, never the policy's features
+        draws = [torch.cat([nets.reward_model.rewards(f, None)[0] for f in frames.split(256)]) for _ in range(4)]
+    return torch.stack(draws).mean(0).numpy()
 
 
 def main(argv=None) -> int:
@@ -91,10 +91,11 @@ def main(argv=None) -> int:
     if kind not in ("crl", "rnd"):
         raise SystemExit(f"{args.run}: reward.type={kind!r}; valid: a run with a crl or rnd reward")
     blob = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=False)
-    walks = {split: random_walk({**cfg["env"], "scenes": split}, args.steps) for split in ("train", "test")}
-    frames = {split: w[0] for split, w in walks.items()}
+    frames, where = {}, {}
+    for split in ("train", "test"):
+        frames[split], _, _, where[split] = random_walk({**cfg["env"], "scenes": split}, args.steps)
     meta = json.loads((args.run / "dataset" / "metadata.json").read_text())
-    fam = familiarity(walks["train"][3], meta)
+    fam = familiarity(where["train"], meta)
     lo, hi = np.quantile(fam, [1 / 3, 2 / 3])
     unfamiliar, familiar = fam <= lo, fam >= max(hi, lo + 1)  # disjoint even when many counts tie
     out = {"run": str(args.run), "method": cfg["name"], "reward": kind, "update": blob.get("update"),
