@@ -87,6 +87,56 @@ def test_default_views_draw_what_they_always_drew():
     assert out.sum().item() == pytest.approx(KNOWN_DEFAULT_VIEW_SUM, rel=1e-6)
 
 
+def _reference_augment(rgb, generator, scale=(0.08, 1.0), ratio=(3 / 4, 4 / 3), saturation=0.8, flip_p=0.5,
+                       jitter=0.0, jitter_p=0.8, greyscale_p=0.0):
+    """``augment`` as first written: the plain formulas, a new tensor per operation (same draws)."""
+    import torch.nn.functional as F
+    grey = lambda x: (0.299 * x[:, 0] + 0.587 * x[:, 1] + 0.114 * x[:, 2]).unsqueeze(1)  # noqa: E731
+    B = rgb.shape[0]
+    u = lambda *s: torch.rand(*s, generator=generator)  # noqa: E731
+    area = scale[0] + (scale[1] - scale[0]) * u(B)
+    log_r = torch.log(torch.tensor(ratio))
+    r = torch.exp(log_r[0] + (log_r[1] - log_r[0]) * u(B))
+    w, h = torch.sqrt(area * r).clamp(max=1.0), torch.sqrt(area / r).clamp(max=1.0)
+    cx, cy = (1 - w) * (2 * u(B) - 1), (1 - h) * (2 * u(B) - 1)
+    flip = torch.where(u(B) < flip_p, -1.0, 1.0)
+    theta = torch.zeros(B, 2, 3)
+    theta[:, 0, 0], theta[:, 0, 2], theta[:, 1, 1], theta[:, 1, 2] = w * flip, cx, h, cy
+    grid = F.affine_grid(theta, list(rgb.shape), align_corners=False)
+    x = F.grid_sample(rgb, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
+    if not jitter:
+        f = (1 - saturation + 2 * saturation * u(B)).view(B, 1, 1, 1)
+        return (grey(x) + f * (x - grey(x))).clamp(0, 1)
+    on = (u(B) < jitter_p).float().view(B, 1, 1, 1)
+    factor = lambda k: 1 + on * k * (2 * u(B) - 1).view(B, 1, 1, 1)  # noqa: E731
+    x = (x * factor(0.8 * jitter)).clamp(0, 1)
+    mean = grey(x).mean(dim=(2, 3), keepdim=True)
+    x = (mean + factor(0.8 * jitter) * (x - mean)).clamp(0, 1)
+    g = grey(x)
+    x = (g + factor(0.8 * jitter) * (x - g)).clamp(0, 1)
+    angle = 2 * torch.pi * min(0.2 * jitter, 0.5) * (2 * u(B) - 1) * on.view(B)
+    to_yiq = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
+    rot = torch.zeros(B, 3, 3)
+    rot[:, 0, 0] = 1
+    rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = torch.cos(angle), -torch.sin(angle), torch.sin(angle), torch.cos(angle)
+    x = torch.einsum("bij,bjhw->bihw", torch.linalg.inv(to_yiq) @ rot @ to_yiq, x).clamp(0, 1)
+    gr = (u(B) < greyscale_p).float().view(B, 1, 1, 1)
+    return gr * grey(x).expand_as(x) + (1 - gr) * x
+
+
+@pytest.mark.parametrize("views", [{}, {"scale": (0.3, 1.0), "jitter": 1.2, "jitter_p": 0.8, "greyscale_p": 0.2}],
+                         ids=["default", "original"])
+def test_in_place_views_are_bit_identical_to_the_plain_formulas(views):
+    """augment's colour steps work in place for speed; the views of a frame-sized batch (from
+    uint8, as the reward sees them) must equal the plain formulas' bit for bit, so no cached
+    CRL or SimCLR run changes."""
+    frames = torch.randint(0, 256, (16, 120, 160, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(4))
+    x = frames.permute(0, 3, 1, 2).float().div(255.0)
+    fast = augment(x, torch.Generator().manual_seed(5), **views)
+    assert torch.equal(fast, _reference_augment(x, torch.Generator().manual_seed(5), **views))
+    assert torch.equal(x, frames.permute(0, 3, 1, 2).float().div(255.0))  # the input is left alone
+
+
 def test_colour_jitter_is_the_identity_when_it_does_not_fire():
     x = torch.rand(4, 3, 12, 16, generator=torch.Generator().manual_seed(1))
     same = dict(scale=(1.0, 1.0), ratio=(1.0, 1.0), flip_p=0.0, greyscale_p=0.0)

@@ -89,6 +89,10 @@ def augment(rgb: torch.Tensor, generator: torch.Generator | None = None,
 
     Written here rather than with torchvision.transforms.v2 because those draw one set of
     parameters per call, and the views need one draw per image of a batch, on one generator.
+    The colour steps work in place on the crop's output, in the same order of operations as
+    the plain formulas (bit-identical; ``tests/test_crl_reward.py`` keeps those as the
+    reference): a frame's views were 85 % of CRL's reward time, one full-size temporary per
+    operation, and in place they cost about half (docs/benchmarks.md).
     """
     B, _, H, W = rgb.shape
     dev = rgb.device
@@ -112,7 +116,8 @@ def augment(rgb: torch.Tensor, generator: torch.Generator | None = None,
         return _colour_jitter(out, u, jitter, jitter_p, greyscale_p)
     # saturation: blend with the grey image by a factor in [1-s, 1+s]
     f = (1 - saturation + 2 * saturation * u(B)).view(B, 1, 1, 1)
-    return (_grey(out) + f * (out - _grey(out))).clamp(0, 1)
+    g = _grey(out)
+    return out.sub_(g).mul_(f).add_(g).clamp_(0, 1)  # g + f (x - g), in place
 
 
 def _grey(x: torch.Tensor) -> torch.Tensor:
@@ -123,15 +128,16 @@ def _grey(x: torch.Tensor) -> torch.Tensor:
 def _colour_jitter(x: torch.Tensor, u, s: float, p: float, greyscale_p: float) -> torch.Tensor:
     """SimCLR's colour distortion of strength ``s`` with per-image factors, in a fixed order
     (brightness, contrast, saturation, hue; torchvision's ColorJitter shuffles it). The hue
-    shift rotates the chroma plane of YIQ, a linear stand-in for HSV's hue that keeps it batched."""
+    shift rotates the chroma plane of YIQ, a linear stand-in for HSV's hue that keeps it batched.
+    Overwrites ``x`` (``augment``'s own crop output)."""
     B = x.shape[0]
     on = (u(B) < p).float().view(B, 1, 1, 1)
     factor = lambda k: 1 + on * k * (2 * u(B) - 1).view(B, 1, 1, 1)  # noqa: E731  identity where off
-    x = (x * factor(0.8 * s)).clamp(0, 1)
+    x = x.mul_(factor(0.8 * s)).clamp_(0, 1)                       # brightness
     mean = _grey(x).mean(dim=(2, 3), keepdim=True)
-    x = (mean + factor(0.8 * s) * (x - mean)).clamp(0, 1)
+    x = x.sub_(mean).mul_(factor(0.8 * s)).add_(mean).clamp_(0, 1)  # contrast: mean + f (x - mean)
     g = _grey(x)
-    x = (g + factor(0.8 * s) * (x - g)).clamp(0, 1)
+    x = x.sub_(g).mul_(factor(0.8 * s)).add_(g).clamp_(0, 1)        # saturation: g + f (x - g)
     angle = 2 * torch.pi * min(0.2 * s, 0.5) * (2 * u(B) - 1) * on.view(B)
     to_yiq = x.new_tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]])
     cos, sin = torch.cos(angle), torch.sin(angle)
@@ -139,9 +145,9 @@ def _colour_jitter(x: torch.Tensor, u, s: float, p: float, greyscale_p: float) -
     rot[:, 0, 0] = 1
     rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
     m = torch.linalg.inv(to_yiq) @ rot @ to_yiq                    # [B, 3, 3], RGB -> RGB
-    x = torch.einsum("bij,bjhw->bihw", m, x).clamp(0, 1)
-    grey = (u(B) < greyscale_p).float().view(B, 1, 1, 1)
-    return grey * _grey(x).expand_as(x) + (1 - grey) * x
+    x = torch.einsum("bij,bjhw->bihw", m, x).clamp_(0, 1)
+    grey = (u(B) < greyscale_p).view(B, 1, 1, 1)
+    return torch.where(grey, _grey(x), x)  # = grey * luma + (1 - grey) * x exactly, for grey in {0, 1}
 
 
 class CRLHead(nn.Module):
