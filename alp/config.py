@@ -141,7 +141,9 @@ def load_config(name_or_path: str, scale: str | None = None, overrides: Iterable
         raise ConfigError(f"unknown scale {scale!r}; valid: {', '.join(SCALES)}")
     cfg = _resolve(name_or_path, scale)
     before = copy.deepcopy(cfg)
-    cfg = merge(cfg, parse_overrides(overrides))
+    # not strict: the schema rejects an unknown key with the same message, and it also knows the
+    # optional keys a shipped config leaves out (reward.views, reward.draws, ...)
+    cfg = merge(cfg, parse_overrides(overrides), strict=False)
     cfg["name"] = cfg.get("name") or Path(name_or_path).stem
     cfg["scale"] = scale if scale is not None else cfg.get("scale")  # a saved config.yaml keeps its scale
     return check_config(cfg, defaults=before)

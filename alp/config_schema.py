@@ -294,6 +294,9 @@ class Reward(Section):
     # crl with a shared backbone: whether the InfoNCE's augmented views update that backbone's
     # BatchNorm running statistics (unset: update, as before; optional for the cache keys too).
     view_stats: Optional[Choice("update", "frozen")] = None
+    # crl: the reward is the mean over this many pairs of views (unset: 1, the original's one
+    # pair; optional for the cache keys). encoder=momentum keeps one pair.
+    draws: Optional[Count] = None
 
     @model_validator(mode="after")
     def _shared_is_crl_only(self):

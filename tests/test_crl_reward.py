@@ -194,3 +194,25 @@ def test_frozen_view_stats_keep_the_shared_backbones_running_statistics(encoder,
     bad.write_text("base: crl_alp\nreward: {view_stats: always}\n")
     with pytest.raises(ConfigError, match=r"reward.view_stats='always'; valid: one of update, frozen"):
         load_config(str(bad), "smoke")
+
+
+def test_reward_draws_average_independent_pairs_and_leave_the_default_alone():
+    """reward.draws=n: the reward is the mean of n pairs of views, drawn one after another from
+    the run's generator (so n single-pair calls on the same generator give the same mean). Unset,
+    the resolved configs have no such key, so the grid's cache keys do not move."""
+    cfg = load_config("crl", "smoke", ["reward.draws=3"])["reward"]
+    assert cfg["draws"] == 3 and "draws" not in load_config("crl", "cpu")["reward"]
+    from alp.models.backbone import build_backbone
+
+    torch.manual_seed(0)
+    make = lambda: build_backbone("resnet18", 0.125, "bn", True)  # noqa: E731
+    reward = build_reward_model(cfg, make().features_dim, make, None)
+    frames = torch.randint(0, 256, (6, 24, 32, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(1))
+    reward.generator = torch.Generator().manual_seed(2)
+    mean3, _ = reward.rewards(frames, None)
+    reward.generator, reward.draws = torch.Generator().manual_seed(2), 1
+    singles = torch.stack([reward.rewards(frames, None)[0] for _ in range(3)])
+    torch.testing.assert_close(mean3, singles.mean(0), rtol=1e-6, atol=1e-7)
+    assert (singles.std(0) > 1e-4).all()  # the three pairs do differ: the mean is not one pair
+    with pytest.raises(ConfigError, match=r"reward.draws=0; valid: an integer >= 1"):
+        load_config("crl", "smoke", ["reward.draws=0"])

@@ -166,9 +166,10 @@ class CRLReward(nn.Module):
     def __init__(self, features_dim: int, hidden: int = 128, out_dim: int = 128, temperature: float = 0.07,
                  encoder: nn.Module | None = None, shared_encoder: nn.Module | None = None,
                  generator: torch.Generator | None = None, train_shared: bool = False,
-                 views: dict | None = None, view_stats: str = "update"):
+                 views: dict | None = None, view_stats: str = "update", draws: int = 1):
         super().__init__()
         self.head = CRLHead(features_dim, hidden, out_dim, temperature)
+        self.draws = int(draws)
         self.view_args = view_arguments(views)
         self.encoder = encoder
         # The shared (policy) backbone is not a submodule here (the policy owns and saves it);
@@ -199,13 +200,22 @@ class CRLReward(nn.Module):
 
     @torch.no_grad()
     def rewards(self, rgb, shared_feats) -> tuple[torch.Tensor, dict]:
+        """``[B, H, W, 3]`` uint8 -> reward ``[B]``: 1 - sim of two views, the mean over
+        ``draws`` independent pairs (1: the original CRL's single pair).
+
+        Why more than one pair: at cpu scale 92-98 % of one pair's variance over frames is the
+        draw of the views, not the frame (``scripts/probe_reward_noise.py``); the mean of n
+        pairs divides that part by n at n times the cost."""
         if self.encoder is not None:
             self.encoder.eval()
-        v1, v2 = self.views(rgb)
-        f1, f2 = self._encode(v1), self._encode(v2)
-        # keep the shared encoder's view features: the loss on a frozen encoder reuses them
-        cache = {"f1": f1, "f2": f2} if self.encoder is None and not self.train_shared else {}
-        return 1.0 - self.head.similarity(f1, f2), cache
+        total, cache = 0.0, {}
+        for i in range(self.draws):
+            v1, v2 = self.views(rgb)
+            f1, f2 = self._encode(v1), self._encode(v2)
+            if i == 0 and self.encoder is None and not self.train_shared:
+                cache = {"f1": f1, "f2": f2}  # the loss on a frozen shared encoder reuses the first pair
+            total = total + (1.0 - self.head.similarity(f1, f2))
+        return total / self.draws, cache
 
     def loss(self, rgb, shared_feats, cache: dict | None = None) -> dict[str, torch.Tensor]:
         if self.encoder is None and cache and "f1" in cache:
@@ -386,5 +396,5 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
         enc = make_backbone() if own else None
         return CRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"], enc,
                          None if own else policy_backbone, generator, train_shared=cfg["encoder"] == "shared",
-                         views=cfg.get("views"), view_stats=view_stats)
+                         views=cfg.get("views"), view_stats=view_stats, draws=cfg.get("draws") or 1)
     raise UserError(f"unknown reward.type {kind!r}; valid: rnd, crl, none")
