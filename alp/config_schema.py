@@ -304,6 +304,9 @@ class Reward(Section):
             # the RND error on a trained backbone can be driven to 0 by making its features constant
             raise _rule("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
                         "valid for rnd: policy, own, momentum")
+        if (self.draws or 1) > 1 and (self.type != "crl" or self.encoder == "momentum"):
+            raise _rule(f"reward.draws={self.draws} with reward.type={self.type}, encoder={self.encoder}; "
+                        "valid: draws > 1 only for a crl reward on an own, policy or shared encoder")
         return self
 
 

@@ -216,3 +216,7 @@ def test_reward_draws_average_independent_pairs_and_leave_the_default_alone():
     assert (singles.std(0) > 1e-4).all()  # the three pairs do differ: the mean is not one pair
     with pytest.raises(ConfigError, match=r"reward.draws=0; valid: an integer >= 1"):
         load_config("crl", "smoke", ["reward.draws=0"])
+    with pytest.raises(ConfigError, match=r"reward.draws=2 with reward.type=rnd.*valid: draws > 1 only for a crl"):
+        load_config("rnd_alp", "smoke", ["reward.draws=2"])  # RND has no views: the key would do nothing
+    with pytest.raises(ConfigError, match=r"reward.draws=2 with reward.type=crl, encoder=momentum"):
+        load_config("crl_alp_simclr", "smoke", ["reward.draws=2"])

@@ -203,7 +203,7 @@ class CRLReward(nn.Module):
         """``[B, H, W, 3]`` uint8 -> reward ``[B]``: 1 - sim of two views, the mean over
         ``draws`` independent pairs (1: the original CRL's single pair).
 
-        Why more than one pair: at cpu scale 92-98 % of one pair's variance over frames is the
+        Why more than one pair: at cpu scale 88-98 % of one pair's variance over frames is the
         draw of the views, not the frame (``scripts/probe_reward_noise.py``); the mean of n
         pairs divides that part by n at n times the cost."""
         if self.encoder is not None:
