@@ -13,3 +13,7 @@ if _os.environ.get("OMP_WAIT_POLICY", "").lower() == "default":
     del _os.environ["OMP_WAIT_POLICY"]
 else:
     _os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from alp.allocator import configure as _configure_allocator  # noqa: E402  (before any large tensor)
+
+_configure_allocator()

@@ -10,6 +10,11 @@ wall time on J free cores, which the nodes' own wall times (taken on a shared ma
 ``--speedup 'finetune/detect/=1.3'`` divides the CPU of the nodes whose name matches the regex by
 the factor: a projection of the same grid with a speed-up measured elsewhere (a benchmark's ratio),
 printed beside the measured figure and labelled as such.
+
+``--fill-missing`` gives each unfinished fine-tune or evaluation node the median CPU of the
+finished nodes of its kind and task (``finetune/detect``, ``evaluate/depth``, ...), so that a
+partly run seed still yields an estimate (its line says how many nodes were filled). Pretraining
+and policy nodes differ per method and are never filled.
 """
 from __future__ import annotations
 
@@ -32,6 +37,8 @@ def main() -> int:
     ap.add_argument("--methods", default=None, help="comma list: only nodes that name one of these")
     ap.add_argument("--speedup", nargs="*", default=[], metavar="REGEX=FACTOR",
                     help="project: divide the CPU of the nodes matching REGEX by FACTOR (> 0)")
+    ap.add_argument("--fill-missing", action="store_true",
+                    help="unfinished fine-tunes and evaluations take the median CPU of their kind's finished ones")
     a = ap.parse_args()
     speedups = []
     for item in a.speedup:
@@ -57,8 +64,11 @@ def main() -> int:
             cpu[name] = json.loads(f.read_text())["cpu_seconds"]
         else:
             missing.append(name)
+    filled = fill_missing(cpu, missing) if a.fill_missing else []
+    missing = [n for n in missing if n not in filled]
     total, t = makespan(plan, cpu, a.jobs)
-    note = f" ({len(missing)} nodes not finished, left out)" if missing else ""
+    note = (f" ({len(filled)} unfinished nodes filled with their kind's median)" if filled else "") + \
+        (f" ({len(missing)} nodes not finished, left out)" if missing else "")
     print(f"seed {a.seed}: {len(cpu)} nodes, {total / 60:.0f} CPU-min; on {a.jobs} free cores about {t / 60:.0f} min{note}")
     if speedups:
         projected = dict(cpu)
@@ -71,6 +81,24 @@ def main() -> int:
         print(f"  projected with {' '.join(a.speedup)} ({hit} nodes): {total / 60:.0f} CPU-min; "
               f"on {a.jobs} free cores about {t / 60:.0f} min")
     return 0
+
+
+def fill_missing(cpu: dict[str, float], missing: list[str]) -> list[str]:
+    """Give each missing fine-tune/evaluation node its kind's median CPU (in place); the names filled."""
+    import statistics
+
+    def kind(name: str) -> str | None:
+        parts = name.split("/")
+        return "/".join(parts[:2]) if parts[0] in ("finetune", "evaluate") else None
+
+    by_kind: dict[str, list[float]] = {}
+    for n, c in cpu.items():
+        if kind(n):
+            by_kind.setdefault(kind(n), []).append(c)
+    filled = [n for n in missing if kind(n) in by_kind]
+    for n in filled:
+        cpu[n] = statistics.median(by_kind[kind(n)])
+    return filled
 
 
 def makespan(plan: dict, cpu: dict[str, float], jobs: int) -> tuple[float, float]:
