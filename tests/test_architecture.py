@@ -16,6 +16,7 @@ GROUND = {"errors", "protocol", "fileio", "provenance", "signals"}
 # Keep in step with the table in docs/architecture.md.
 ALLOWED: dict[str, set[str]] = {
     "errors": set(), "protocol": set(), "fileio": set(), "provenance": set(), "signals": set(),
+    "allocator": set(),  # imported once, by alp/__init__.py, before anything allocates
     "config_schema": GROUND,  # the typed keys alp.config checks every loaded config against
     "config": GROUND | {"config_schema"},
     "envs": GROUND | {"config"},

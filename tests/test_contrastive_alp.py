@@ -30,8 +30,8 @@ def test_masked_info_nce_masks_the_anchor_env():
     assert out["accuracy"] == 1.0 and out["chance"] == pytest.approx(1 / 3)
 
 
-def _run(name, tmp_path):
-    cfg = load_config(name, "smoke", ["log.progress=false", "collect.enabled=false", "total_frames=1024",
+def _run(name, tmp_path, frames=1024):
+    cfg = load_config(name, "smoke", ["log.progress=false", "collect.enabled=false", f"total_frames={frames}",
                                       "ppo.lr=0.001", "ppo.lr_anneal=false", "reward.lr=0.001"])
     code, tr = pretrain(cfg, tmp_path / name, log=False)
     assert code == 0 and (tmp_path / name / "repr.pt").exists()
@@ -53,9 +53,11 @@ def test_rnd_alp_cpc_cpc_loss_falls(tmp_path):
 
 
 def test_crl_alp_simclr_infonce_falls(tmp_path):
-    tr = _run("crl_alp_simclr", tmp_path)
+    # 32 updates: over 16 the fall depends on the CPU's rounding (Intel VM, 2026-12-18: fitted fall
+    # 0.33; AMD EPYC VM, 2026-12-19: 0.11); over 32 the AMD VM's fitted fall is 0.59.
+    tr = _run("crl_alp_simclr", tmp_path, frames=2048)
     loss = [m["reward/loss"] for m in tr.history]
-    # The fall of a least-squares line through all 16 updates, not the first 3 against the last 3:
+    # The fall of a least-squares line through all updates, not the first 3 against the last 3:
     # an update's loss moves by ~0.3 with the frames its rollout found (on the Intel VM of
     # 2026-12-18 the 3-vs-3 means fell by 0.20 while the fitted fall was 0.33, t = -2.5).
     slope = np.polyfit(np.arange(len(loss)), loss, 1)[0]

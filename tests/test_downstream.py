@@ -262,7 +262,9 @@ def test_maskrcnn_overfits_real_frames(real_frames, tmp_path):
     from alp.data.coco import CocoDataset
 
     ds = CocoDataset(real_frames, load_depth=False)
-    cfg = det_cfg("train.max_steps=150", "train.val_fraction=0", "train.hflip=0", "train.lr=0.02",
+    # 250 steps: at 150 the fit depends on the CPU's rounding (box / mask AP50 above 50 / 30 on the
+    # Intel VM, 46.6 / 22.4 on an AMD EPYC VM, 2026-12-19); at 250 the AMD VM reaches 88.1 / 86.1.
+    cfg = det_cfg("train.max_steps=250", "train.val_fraction=0", "train.hflip=0", "train.lr=0.02",
                   "model.width=0.5", "model.fpn_channels=64")
     model0 = maskrcnn_from_config(cfg).eval()
     with warnings.catch_warnings():
