@@ -542,6 +542,9 @@ class DetectModel(Section):
     # values either way, the gradient equal up to float rounding. Unset: matmul. Optional, so
     # that no fine-tune's grid cache key moves; torchvision restores the old path (benchmarks).
     roi_backward: Optional[Choice("matmul", "torchvision")] = None
+    # RPN proposals kept at test time (detect.yaml); null: torchvision's 1000 / 1000.
+    rpn_pre_nms_top_n_test: Optional[Count] = None
+    rpn_post_nms_top_n_test: Optional[Count] = None
 
 
 class TrainCommon(Section):

@@ -281,6 +281,13 @@ def test_maskrcnn_overfits_real_frames(real_frames, tmp_path):
     assert after["mask_ap50"] > 30, after
     assert after["box_ap50"] > before["box_ap50"] + 30
     assert None in after["box_ap50_per_category"].values()  # absent classes stay absent
+    # the small scales' 300 test-time proposals reach the RPN, and torchvision's 1000 find no more
+    assert model.rpn._pre_nms_top_n["testing"] == model.rpn._post_nms_top_n["testing"] == 300
+    model.rpn._pre_nms_top_n["testing"] = model.rpn._post_nms_top_n["testing"] = 1000
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        wide = evaluate_detection(model, ds, CPU)
+    assert after["box_ap50"] >= wide["box_ap50"] - 5 and after["mask_ap50"] >= wide["mask_ap50"] - 5, (after, wide)
 
 
 def test_depth_learns_real_frames(real_frames, tmp_path):

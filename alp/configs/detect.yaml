@@ -24,6 +24,12 @@ model:
   box_batch_size_per_image: 512
   box_detections_per_img: 100
   box_score_thresh: 0.05
+  # RPN proposals kept at test time, per FPN level before NMS and per image after it; null:
+  # torchvision's 1000 / 1000. The small scales set 300 (Faster R-CNN's test setting): their
+  # 120x160 images have ~6,400 anchors and ~1.6 objects, and 1000 proposals made evaluation
+  # 1.9x slower at a lower AP50 (docs/benchmarks.md, "Test-time proposals").
+  rpn_pre_nms_top_n_test: null
+  rpn_post_nms_top_n_test: null
 train:
   batch_size: 32
   lr: 0.02
@@ -55,7 +61,8 @@ scales:
     torch_threads: 1
     model: {arch: resnet18, width: 0.125, fpn_channels: 32, box_head_dim: 128, mask_head_channels: 32,
             min_size: 120, max_size: 160, anchor_sizes: [8, 16, 32, 64, 128],
-            rpn_batch_size_per_image: 128, box_batch_size_per_image: 128}
+            rpn_batch_size_per_image: 128, box_batch_size_per_image: 128,
+            rpn_pre_nms_top_n_test: 300, rpn_post_nms_top_n_test: 300}
     train: {batch_size: 2, lr: 0.01, max_steps: 30, warmup_steps: 5, schedule: cosine, clip_grad: 5.0, val_max_images: 8,
             val_every: 0, ckpt_every: 10, log_every: 5, workers: 0}
     eval: {batch_size: 4, workers: 0}
@@ -63,7 +70,8 @@ scales:
     torch_threads: 1
     model: {arch: resnet18, width: 0.125, fpn_channels: 64, box_head_dim: 256, mask_head_channels: 64,
             min_size: 120, max_size: 160, anchor_sizes: [8, 16, 32, 64, 128],
-            rpn_batch_size_per_image: 128, box_batch_size_per_image: 256}
+            rpn_batch_size_per_image: 128, box_batch_size_per_image: 256,
+            rpn_pre_nms_top_n_test: 300, rpn_post_nms_top_n_test: 300}
     train: {batch_size: 4, lr: 0.02, max_steps: 800, warmup_steps: 100, schedule: cosine, clip_grad: 5.0, val_max_images: 100,
             val_every: 400, ckpt_every: 200, log_every: 10, workers: 1}
     eval: {batch_size: 8, workers: 1}

@@ -94,7 +94,7 @@ def body_of(model: MaskRCNN) -> nn.Module:
 
 def maskrcnn_from_config(cfg: dict, load_init: bool = True) -> MaskRCNN:
     """Build from a resolved ``detect`` config; with ``load_init`` load ``cfg["init"]`` into the body."""
-    m = dict(cfg["model"])
+    m = {k: v for k, v in cfg["model"].items() if v is not None}  # unset options: the builder's defaults
     arch, width, norm, frozen = m.pop("arch"), float(m.pop("width")), m.pop("norm"), m.pop("frozen_bn")
     model = build_maskrcnn(arch, width, norm, **m)
     if load_init:

@@ -109,9 +109,13 @@ class OccupancyMap:
         if len(xy) == 0:
             return
         self.ensure(xy)
-        rc = np.unique(self.to_cell(xy), axis=0)
+        r, c = self.to_cell(xy).T
         counts = self.hits if value == OCCUPIED else self.frees
-        counts[rc[:, 0], rc[:, 1]] += weight
+        # Each cell once: a boolean scatter over the grid, not np.unique(rc, axis=0), whose sort
+        # of row-structured keys was 36 % of a map-explorer run's CPU (the same counts).
+        seen = np.zeros(counts.shape, bool)
+        seen[r, c] = True
+        counts[seen] += weight
 
     def visit(self, xy: np.ndarray, radius: float) -> None:
         """Mark the cells within ``radius`` map units of the point ``xy`` [2] visited."""
