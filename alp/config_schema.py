@@ -607,6 +607,9 @@ class DepthModel(Section):
     vit_decoder_heads: Count
     vit_decoder_layers: Count
     init_depth: Float(gt=0)
+    # ResNet depth models run channels-last (alp.downstream.depth.ResNetDepth); false: the default
+    # layout. Unset means true; optional, so that no depth fine-tune's grid cache key moves.
+    channels_last: Optional[Bool] = None
 
 
 class DepthTrain(TrainCommon):

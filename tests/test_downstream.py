@@ -303,6 +303,32 @@ def test_depth_learns_real_frames(real_frames, tmp_path):
     assert res["rmse"] < 0.5 * res["rmse_mean_baseline"], res
 
 
+def test_depth_channels_last_is_the_same_function(real_frames):
+    """The depth model runs channels-last (weights and activations): its depth and its
+    gradients equal those of the default layout (``model.channels_last=false``) up to float rounding."""
+    from alp.data.coco import CocoDataset
+
+    ds = CocoDataset(real_frames)
+    torch.manual_seed(0)
+    model = depth_model_from_config(load_config("depth", "cpu", ["device=cpu", "init=scratch"])).train()
+    assert model.lateral[0].weight.is_contiguous(memory_format=torch.channels_last)
+    torch.manual_seed(0)
+    plain = depth_model_from_config(load_config("depth", "cpu", ["device=cpu", "init=scratch",
+                                                                 "model.channels_last=false"])).train()
+    assert plain.lateral[0].weight.is_contiguous() and not plain.channels_last
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), plain.state_dict().values()))
+    x = torch.stack([ds[i][0] for i in range(4)])
+    outs = []
+    for m in (model, plain):
+        d = m(x)
+        d.mean().backward()
+        outs.append((d.detach(), torch.cat([p.grad.flatten() for p in m.parameters()])))
+    rel = lambda a, b: float((a - b).norm() / b.norm())  # noqa: E731
+    # measured: 2.6e-7 and 7.6e-5 (the first convolution's gradient, a sum over every pixel, 1.5e-3)
+    assert rel(outs[0][0], outs[1][0]) < 1e-5 and rel(outs[0][1], outs[1][1]) < 1e-3
+    assert outs[1][1].norm() > 0
+
+
 def test_cli_finetune_evaluate_show_resume(real_frames, tmp_path):
     from alp.cli import main
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from alp.config import load_config, save_config
-from alp.explore.map_explorer import OCCUPIED, FrontierExplorer
+from alp.explore.map_explorer import FREE, OCCUPIED, FrontierExplorer, OccupancyMap
 from alp.rl.evaluate import evaluate_policy, paired
 from alp.rl.trainer import pretrain
 
@@ -16,6 +16,21 @@ def _segment_distance(pts: np.ndarray, seg: np.ndarray) -> np.ndarray:
     d = b - a
     t = np.clip(((pts[:, None] - a) * d).sum(-1) / np.maximum((d * d).sum(-1), 1e-9), 0, 1)
     return np.linalg.norm(pts[:, None] - (a + t[..., None] * d), axis=-1).min(1)
+
+
+def test_mark_counts_each_cell_once_per_frame():
+    """Known answer: points that share a cell add ``weight`` to it once; the grid grows (with
+    a margin) to take points outside it, and the counts stay with their places."""
+    m = OccupancyMap(cell=10.0, centre=(0.0, 0.0), size=8)  # cells of 10 map units
+    at = lambda x, y: tuple(m.to_cell(np.array([x, y])))  # noqa: E731  the cell of a place, now
+    assert at(1.0, 1.0) == (4, 4) and at(15.0, 1.0) == (4, 5)
+    m.mark(np.array([[1.0, 1.0], [9.0, 2.0], [5.0, 5.0], [15.0, 1.0]]), OCCUPIED)  # 3 points in one cell
+    m.mark(np.array([[1.0, 1.0], [1.5, 1.5]]), OCCUPIED, weight=3)
+    assert m.hits[at(1.0, 1.0)] == 4 and m.hits[at(15.0, 1.0)] == 1 and m.hits.sum() == 5
+    m.mark(np.array([[-35.0, -35.0], [-35.0, -35.0], [400.0, 1.0]]), FREE)  # both sides: the grid grows
+    assert m.hits.shape[0] > 8 and m.hits.shape[1] > 40 and m.hits.shape == m.frees.shape
+    assert m.frees[at(-35.0, -35.0)] == 1 and m.frees[at(400.0, 1.0)] == 1 and m.frees.sum() == 2
+    assert m.hits[at(1.0, 1.0)] == 4 and m.hits[at(15.0, 1.0)] == 1 and m.hits.sum() == 5
 
 
 def test_occupied_cells_lie_on_the_true_walls(env_factory):

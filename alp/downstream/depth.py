@@ -41,8 +41,13 @@ class ResNetDepth(nn.Module):
     """``[B, 3, H, W]`` RGB in [0, 1] -> depth ``[B, H, W]`` metres."""
 
     def __init__(self, arch: str = "resnet50", width: float = 1.0, norm: str = "bn", input_pool: bool = False,
-                 decoder_channels: int = 128, init_depth: float = 3.0):
+                 decoder_channels: int = 128, init_depth: float = 3.0, channels_last: bool = True):
         super().__init__()
+        # Channels-last activations, and weights (depth_model_from_config): oneDNN's convolutions run
+        # natively in that layout, and the decoder's 3x3 convolutions at stride 4 are most of a step.
+        # The same function up to float rounding, 1.1-1.2x faster per cpu-scale training step
+        # (docs/benchmarks.md, "Depth in channels-last").
+        self.channels_last = bool(channels_last)
         self.backbone = Backbone(arch, width, norm, input_pool)
         c = decoder_channels
         self.lateral = nn.ModuleList(nn.Conv2d(ch, c, 1) for ch in self.backbone.stage_channels)
@@ -57,6 +62,8 @@ class ResNetDepth(nn.Module):
         return self.backbone.body
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         maps = self.backbone.forward_maps(x)  # 4 maps at strides 4..32 (x2 with input_pool)
         p = self.fuse[-1](self.lateral[-1](maps[-1]))
         for i in range(len(maps) - 2, -1, -1):  # top-down: upsample, add the lateral, fuse
@@ -109,13 +116,15 @@ def depth_model_from_config(cfg: dict, load_init: bool = True, init_depth: float
     else:
         try:
             model = ResNetDepth(m["arch"], float(m["width"]), m["norm"], bool(m["input_pool"]),
-                                int(m["decoder_channels"]), init_depth)
+                                int(m["decoder_channels"]), init_depth, m.get("channels_last") is not False)
         except ValueError as e:
             raise UserError(str(e)) from None
     if load_init:
         sd = init_state_dict(str(cfg["init"]), m["arch"], float(m["width"]), cfg.get("init_file"))
         if sd is not None:
             load_body_state_dict(model.encoder_body, sd, what=f"init {cfg['init']}")
+    if isinstance(model, ResNetDepth) and model.channels_last:
+        model = model.to(memory_format=torch.channels_last)  # see ResNetDepth.__init__
     return model
 
 
