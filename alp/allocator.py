@@ -3,9 +3,10 @@
 Why: PyTorch's CPU allocator is plain ``posix_memalign``/``free``. glibc serves every block above
 its mmap threshold (at most 32 MiB, a limit ``mallopt`` cannot raise) with a fresh ``mmap`` and
 returns it with ``munmap`` on free, so each such tensor pays a page fault per 4 KiB page every
-time it is allocated: Mask R-CNN's RoIAlign output at cpu-scale inference (8 images x 1,000
-proposals x 64 x 7 x 7 floats, 100 MB) costs ~65 ms to allocate and fill that way, ~10 ms from
-memory already faulted in (docs/benchmarks.md). jemalloc or tcmalloc through ``LD_PRELOAD`` is
+time it is allocated: Mask R-CNN's RoIAlign output at cpu-scale inference with torchvision's
+1,000 test-time proposals (8 images x 1,000 x 64 x 7 x 7 floats, 100 MB; the cpu scale now keeps
+300) costs ~65 ms to allocate and fill that way, ~10 ms from memory already faulted in
+(docs/benchmarks.md). jemalloc or tcmalloc through ``LD_PRELOAD`` is
 the usual remedy, but it must be set before the process starts and no pip package provides it;
 glibc's own knob needs nothing installed. With ``M_MMAP_MAX = 0`` every block comes from the
 heap, and a high ``M_TRIM_THRESHOLD`` keeps up to that much freed memory at the heap's top mapped

@@ -93,8 +93,9 @@ def fill_missing(cpu: dict[str, float], missing: list[str]) -> list[str]:
 
     by_kind: dict[str, list[float]] = {}
     for n, c in cpu.items():
-        if kind(n):
-            by_kind.setdefault(kind(n), []).append(c)
+        k = kind(n)
+        if k:
+            by_kind.setdefault(k, []).append(c)
     filled = [n for n in missing if kind(n) in by_kind]
     for n in filled:
         cpu[n] = statistics.median(by_kind[kind(n)])

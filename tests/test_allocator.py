@@ -43,7 +43,8 @@ def test_large_tensors_come_from_the_heap_unless_alp_malloc_is_default():
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 def test_cpu_scale_mask_rcnn_trains_and_evaluates_to_the_same_bits_either_way(real_frames, tmp_path):
     """Where memory comes from must not change what is computed: the same seeded cpu-scale fine-tune
-    (batch 4) and evaluation (one batch of 8 images: a 100 MB RoIAlign output, served from the heap
+    (batch 4) and evaluation (one batch of 8 images at torchvision's 1,000 test-time proposals, not the
+    scale's 300: a 100 MB RoIAlign output, served from the heap
     with alp's setting and by a fresh mapping with glibc's) give identical weights and metrics. This
     would catch code that reads memory it never wrote, which fresh (zeroed) pages hide."""
     import json
@@ -56,7 +57,7 @@ def test_cpu_scale_mask_rcnn_trains_and_evaluates_to_the_same_bits_either_way(re
         env = {**os.environ, "ALP_MALLOC": mode}
         for cmd in (["finetune", "detect", "--data", str(real_frames), "--init", "scratch", "--scale", "cpu",
                      "--out", str(run), "--no-progress", "train.max_steps=3", "train.val_fraction=0",
-                     "train.workers=0"],
+                     "train.workers=0", "model.rpn_pre_nms_top_n_test=1000", "model.rpn_post_nms_top_n_test=1000"],
                     ["evaluate", str(run), "--split", "test", "--data", str(real_frames), "--no-progress"]):
             subprocess.run([sys.executable, "-m", "alp.cli", *cmd], env=env, check=True, capture_output=True)
         out[mode] = (torch.load(run / "model.pt", weights_only=False), json.loads((run / "eval_test.json").read_text()))
