@@ -137,6 +137,20 @@ def test_in_place_views_are_bit_identical_to_the_plain_formulas(views):
     assert torch.equal(x, frames.permute(0, 3, 1, 2).float().div(255.0))  # the input is left alone
 
 
+def test_crop_grid_is_affine_grid_bit_for_bit():
+    """augment builds its crop's sampling grid without affine_grid's bmm, for speed; the grid
+    must be affine_grid's exactly (flips, crops inside and past the image, odd sizes)."""
+    import torch.nn.functional as F
+    from alp.models.heads import crop_grid
+    g = torch.Generator().manual_seed(3)
+    for B, H, W in ((64, 120, 160), (7, 33, 45)):
+        sx, sy = torch.rand(B, generator=g) * 4 - 2, torch.rand(B, generator=g) * 2
+        tx, ty = torch.rand(B, generator=g) * 2 - 1, torch.rand(B, generator=g) * 2 - 1
+        theta = torch.zeros(B, 2, 3)
+        theta[:, 0, 0], theta[:, 0, 2], theta[:, 1, 1], theta[:, 1, 2] = sx, tx, sy, ty
+        assert torch.equal(crop_grid(sx, tx, sy, ty, H, W), F.affine_grid(theta, [B, 3, H, W], align_corners=False))
+
+
 def test_colour_jitter_is_the_identity_when_it_does_not_fire():
     x = torch.rand(4, 3, 12, 16, generator=torch.Generator().manual_seed(1))
     same = dict(scale=(1.0, 1.0), ratio=(1.0, 1.0), flip_p=0.0, greyscale_p=0.0)

@@ -199,6 +199,25 @@ def test_rnd_cannot_train_a_shared_backbone():
         build_networks(load_config("rnd_alp", "smoke", ["reward.encoder=shared"]))
 
 
+def test_input_pool_is_avg_pool_bit_for_bit():
+    """The backbone's 2x2 input pool is written as three adds for speed; it must round as
+    torch's avg_pool2d does, on both memory layouts, with gradient, and fall back on odd sizes."""
+    import torch.nn.functional as F
+    from alp.models.backbone import AvgPool2x2
+    g = torch.Generator().manual_seed(0)
+    pool = AvgPool2x2()
+    x = torch.rand(5, 3, 120, 160, generator=g)
+    frames = torch.randint(0, 256, (5, 120, 160, 3), dtype=torch.uint8, generator=g)
+    for inp in (x, x * 1e-3 - 0.5, frames.permute(0, 3, 1, 2).float().div(255.0)):  # last: channels-last
+        assert torch.equal(pool(inp), F.avg_pool2d(inp, 2))
+    odd = torch.rand(2, 3, 7, 9, generator=g)
+    assert torch.equal(pool(odd), F.avg_pool2d(odd, 2))
+    a, b = x[:2].clone().requires_grad_(), x[:2].clone().requires_grad_()
+    (pool(a) * x[:2, :, ::2, ::2]).sum().backward()
+    (F.avg_pool2d(b, 2) * x[:2, :, ::2, ::2]).sum().backward()
+    assert torch.equal(a.grad, b.grad)
+
+
 def test_encode_rgb_equals_backbone_forward():
     from alp.models.policy import encode_rgb
     torch.manual_seed(0)

@@ -77,6 +77,27 @@ def build_resnet_body(arch: str = "resnet18", width: float = 1.0, norm: str = "b
     return net
 
 
+class AvgPool2x2(nn.AvgPool2d):
+    """``nn.AvgPool2d(2)``, the same numbers bit for bit, faster on a CPU for even-sized maps.
+
+    Why not the library's kernel alone: on CPU it loops over the four taps of each output
+    scalar by scalar, and the 2x2 pool of 120x160 views was a third of the thin backbone's
+    forward pass (CRL's encoder). Three vectorised adds of the four strided quarters, in the
+    kernel's order of summation (top-left, top-right, bottom-left, bottom-right), then the
+    division by 4, round exactly as it does (``tests/test_backbone.py`` checks the equality)."""
+
+    def __init__(self):
+        super().__init__(2)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dim() != 4 or x.shape[-1] % 2 or x.shape[-2] % 2 or not x.dtype.is_floating_point:
+            return super().forward(x)
+        out = x[:, :, 0::2, 0::2] + x[:, :, 0::2, 1::2]
+        out += x[:, :, 1::2, 0::2]
+        out += x[:, :, 1::2, 1::2]
+        return out.div_(4)
+
+
 class Backbone(nn.Module):
     """``M_repr``: 2x2 average pool -> ResNet body -> global average pool.
 
@@ -92,7 +113,7 @@ class Backbone(nn.Module):
         super().__init__()
         self.arch, self.width = arch, width
         self.body = build_resnet_body(arch, width, norm)
-        self.input_pool = nn.AvgPool2d(2) if input_pool else nn.Identity()
+        self.input_pool = AvgPool2x2() if input_pool else nn.Identity()
         self.stage_channels = list(self.body.stage_channels)
         self.features_dim = self.stage_channels[-1]
         self.register_buffer("mean", torch.tensor(self.MEAN).view(1, 3, 1, 1), persistent=False)

@@ -105,12 +105,7 @@ def augment(rgb: torch.Tensor, generator: torch.Generator | None = None,
     cx = (1 - w) * (2 * u(B) - 1)  # centre in [-1+w, 1-w] (normalised coordinates)
     cy = (1 - h) * (2 * u(B) - 1)
     flip = torch.where(u(B) < flip_p, -1.0, 1.0)
-    theta = torch.zeros(B, 2, 3, device=dev)
-    theta[:, 0, 0] = w * flip
-    theta[:, 0, 2] = cx
-    theta[:, 1, 1] = h
-    theta[:, 1, 2] = cy
-    grid = F.affine_grid(theta, list(rgb.shape), align_corners=False)
+    grid = crop_grid(w * flip, cx, h, cy, H, W)
     out = F.grid_sample(rgb, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
     if jitter > 0:
         return _colour_jitter(out, u, jitter, jitter_p, greyscale_p)
@@ -118,6 +113,24 @@ def augment(rgb: torch.Tensor, generator: torch.Generator | None = None,
     f = (1 - saturation + 2 * saturation * u(B)).view(B, 1, 1, 1)
     g = _grey(out)
     return out.sub_(g).mul_(f).add_(g).clamp_(0, 1)  # g + f (x - g), in place
+
+
+def crop_grid(sx: torch.Tensor, tx: torch.Tensor, sy: torch.Tensor, ty: torch.Tensor, H: int, W: int) -> torch.Tensor:
+    """``F.affine_grid`` (``align_corners=False``) of the axis-aligned maps x' = sx x + tx,
+    y' = sy y + ty (``[B]`` each): the sampling grid ``[B, H, W, 2]`` of a crop, bit for bit.
+
+    Why not ``F.affine_grid``: it multiplies an ``[H*W, 3]`` base grid by each ``[3, 2]``
+    matrix with ``bmm``, and a product with an inner size of 3 was 40 % of a view's time on a CPU.
+    The matrix's off-diagonal terms are zeros here, so each coordinate is one product and one
+    sum, rounded as ``bmm`` rounds them (``tests/test_crl_reward.py`` checks the equality)."""
+    B = sx.shape[0]
+    # affine_grid's base coordinates: linspace(-1, 1) * (n - 1) / n, in that order of rounding
+    xs = torch.linspace(-1, 1, W, device=sx.device) * (W - 1) / W
+    ys = torch.linspace(-1, 1, H, device=sx.device) * (H - 1) / H
+    grid = torch.empty(B, H, W, 2, device=sx.device)
+    grid[..., 0] = xs.view(1, 1, W) * sx.view(B, 1, 1) + tx.view(B, 1, 1)
+    grid[..., 1] = ys.view(1, H, 1) * sy.view(B, 1, 1) + ty.view(B, 1, 1)
+    return grid
 
 
 def _grey(x: torch.Tensor) -> torch.Tensor:
@@ -146,8 +159,11 @@ def _colour_jitter(x: torch.Tensor, u, s: float, p: float, greyscale_p: float) -
     rot[:, 1, 1], rot[:, 1, 2], rot[:, 2, 1], rot[:, 2, 2] = cos, -sin, sin, cos
     m = torch.linalg.inv(to_yiq) @ rot @ to_yiq                    # [B, 3, 3], RGB -> RGB
     x = torch.einsum("bij,bjhw->bihw", m, x).clamp_(0, 1)
-    grey = (u(B) < greyscale_p).view(B, 1, 1, 1)
-    return torch.where(grey, _grey(x), x)  # = grey * luma + (1 - grey) * x exactly, for grey in {0, 1}
+    grey = (u(B) < greyscale_p).nonzero().flatten()
+    # = grey * luma + (1 - grey) * x exactly, for grey in {0, 1}; the luma of only those images,
+    # written in place (a full-batch torch.where was 15 % of a view's time)
+    x[grey] = _grey(x[grey]).expand(-1, 3, -1, -1)
+    return x
 
 
 class CRLHead(nn.Module):

@@ -51,6 +51,18 @@ def encode_inputs(backbone: nn.Module, x: torch.Tensor) -> torch.Tensor:
     return backbone.body.forward_stages(x)[-1].mean(dim=(2, 3))  # [B, C, h, w] -> [B, C]
 
 
+def encode_float(backbone: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """Float images ``[B, 3, H, W]`` in [0, 1] (augmented views) -> features ``[B, D]``.
+
+    For the ResNet ``Backbone`` with its input pool, as :func:`encode_rgb`: pooled before it is
+    normalised and run channels-last, the same function as ``backbone(x)`` up to float rounding
+    and 1.3-1.4x faster for the thin backbone's forward and backward on a CPU (CRL's encoder on
+    its views, docs/benchmarks.md). Any other backbone runs as it is."""
+    if not has_input_stage(backbone):
+        return backbone(x)
+    return encode_inputs(backbone, (backbone.input_pool(x) - backbone.mean) / backbone.std)
+
+
 class ActorCritic(nn.Module):
     """Recurrent actor-critic. ``prev_action`` uses index 0 for "none" and a+1 for action a."""
 

@@ -17,7 +17,7 @@ import torch
 import torch.nn as nn
 
 from alp.models.heads import CRLHead, IDMHead, RNDHead, augment
-from alp.models.policy import encode_rgb
+from alp.models.policy import encode_float, encode_rgb
 from alp.rl.storage import idm_windows
 
 
@@ -189,10 +189,11 @@ class CRLReward(nn.Module):
         return list(self._shared[0].parameters()) if self.train_shared else []
 
     def _encode(self, x: torch.Tensor, grad: bool = False) -> torch.Tensor:
+        """Views ``[B, 3, H, W]`` -> features ``[B, D]`` (pooled first, channels-last: ``encode_float``)."""
         if self.encoder is not None:
-            return self.encoder(x)
+            return encode_float(self.encoder, x)
         with torch.set_grad_enabled(grad and self.train_shared):
-            return self._shared[0](x)
+            return encode_float(self._shared[0], x)
 
     def views(self, rgb: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         x = to_chw_float(rgb)
