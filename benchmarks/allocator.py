@@ -26,7 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ALP = [sys.executable, "-m", "alp.cli"]
+ALP = [sys.executable, "-P", "-m", "alp.cli"]  # -P: the alp on PYTHONPATH/installed, not the working directory's
 
 
 def run(cmd: list[str], mode: str) -> tuple[float, float, str]:

@@ -176,3 +176,19 @@ def test_ppo_sf_runs_gru_conv_encoder_on_resized_frames_in_two_env_groups(tmp_pa
         assert tr.sampler.action_log[-1].shape == (32, 2)
     finally:
         tr.close()
+
+
+def test_bench_variant_pythonpath_runs_that_code_not_the_working_directorys(tmp_path, monkeypatch):
+    """`alp bench pretrain --configs NAME:PYTHONPATH=OLD_CHECKOUT` times OLD's code side by side:
+    its child must import alp from that path even when the bench runs from inside a checkout
+    (``python -m`` would put the working directory first). A stand-in package answers here, so
+    the test shows which alp the child imported."""
+    from alp.rl.bench import bench_one_process
+    fake = tmp_path / "other_checkout" / "alp" / "rl"
+    fake.mkdir(parents=True)
+    (fake.parent / "__init__.py").write_text("")
+    (fake / "__init__.py").write_text("")
+    (fake / "bench.py").write_text('import json\nprint("BENCH_ROW " + json.dumps({"file": __file__}))\n')
+    monkeypatch.chdir(Path(__file__).resolve().parents[1])  # the repository root, which holds alp/
+    row = bench_one_process(f"random:PYTHONPATH={tmp_path / 'other_checkout'}", "smoke", 1)
+    assert row["file"] == str(fake / "bench.py")

@@ -55,7 +55,7 @@ def run_node_process(cache: str, node_dir: str) -> tuple[bool, str, float]:
     with open(d / "log.txt", "a") as log:
         log.write(f"\n==== {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()}\n")
         log.flush()
-        rc = subprocess.call([sys.executable, "-m", "alp.reproduce.node", cache, node_dir], stdout=log,
+        rc = subprocess.call([sys.executable, "-P", "-m", "alp.reproduce.node", cache, node_dir], stdout=log,
                              stderr=subprocess.STDOUT, env=env)
     if rc == 0:
         return True, "", time.time() - t0

@@ -46,7 +46,9 @@ def bench_one_process(label: str, scale: str, updates: int, overrides=()) -> dic
 
     _, _, env = split_variant(label)
     args = json.dumps({"label": label, "scale": scale, "updates": updates, "overrides": list(overrides)})
-    proc = subprocess.run([sys.executable, "-m", "alp.rl.bench", args], env={**os.environ, **env},
+    # -P: without it `-m` puts the working directory first on sys.path, so a variant's
+    # PYTHONPATH=OTHER_CHECKOUT would import the checkout the bench is run from, not OTHER's code
+    proc = subprocess.run([sys.executable, "-P", "-m", "alp.rl.bench", args], env={**os.environ, **env},
                           capture_output=True, text=True)
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("BENCH_ROW ")]
     if proc.returncode != 0 or not lines:
