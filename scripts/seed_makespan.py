@@ -1,6 +1,7 @@
 """How long one seed of a grid takes on J cores, from the CPU seconds its nodes measured.
 
     python scripts/seed_makespan.py RESULTS_DIR SEED [J] [--methods a,b,...] [--speedup REGEX=FACTOR ...]
+                                    [--fill-from OTHER_RESULTS] [--fill-missing]
 
 RESULTS_DIR is an ``alp reproduce --results`` folder (plan.json and nodes/*.json). Each node of
 the seed (and the shared evaluation sets) takes its ``cpu_seconds`` on one of J workers, in the
@@ -15,6 +16,11 @@ printed beside the measured figure and labelled as such.
 finished nodes of its kind and task (``finetune/detect``, ``evaluate/depth``, ...), so that a
 partly run seed still yields an estimate (its line says how many nodes were filled). Pretraining
 and policy nodes differ per method and are never filled.
+
+``--fill-from OTHER_RESULTS`` gives each unfinished node the CPU of the node of the same name in
+another results folder: the same node measured in another run (for example the fine-tunes of a
+seed run at another pretraining budget, whose cost does not depend on it). Its line says how many
+nodes came from there; ``--fill-missing`` then fills what is still missing.
 """
 from __future__ import annotations
 
@@ -37,6 +43,8 @@ def main() -> int:
     ap.add_argument("--methods", default=None, help="comma list: only nodes that name one of these")
     ap.add_argument("--speedup", nargs="*", default=[], metavar="REGEX=FACTOR",
                     help="project: divide the CPU of the nodes matching REGEX by FACTOR (> 0)")
+    ap.add_argument("--fill-from", type=Path, default=None, metavar="OTHER_RESULTS",
+                    help="unfinished nodes take the CPU of the same-named node in this other results folder")
     ap.add_argument("--fill-missing", action="store_true",
                     help="unfinished fine-tunes and evaluations take the median CPU of their kind's finished ones")
     a = ap.parse_args()
@@ -64,10 +72,13 @@ def main() -> int:
             cpu[name] = json.loads(f.read_text())["cpu_seconds"]
         else:
             missing.append(name)
+    borrowed = fill_from(cpu, missing, a.fill_from) if a.fill_from else []
+    missing = [n for n in missing if n not in borrowed]
     filled = fill_missing(cpu, missing) if a.fill_missing else []
     missing = [n for n in missing if n not in filled]
     total, t = makespan(plan, cpu, a.jobs)
-    note = (f" ({len(filled)} unfinished nodes filled with their kind's median)" if filled else "") + \
+    note = (f" ({len(borrowed)} unfinished nodes measured in {a.fill_from})" if borrowed else "") + \
+        (f" ({len(filled)} unfinished nodes filled with their kind's median)" if filled else "") + \
         (f" ({len(missing)} nodes not finished, left out)" if missing else "")
     print(f"seed {a.seed}: {len(cpu)} nodes, {total / 60:.0f} CPU-min; on {a.jobs} free cores about {t / 60:.0f} min{note}")
     if speedups:
@@ -81,6 +92,19 @@ def main() -> int:
         print(f"  projected with {' '.join(a.speedup)} ({hit} nodes): {total / 60:.0f} CPU-min; "
               f"on {a.jobs} free cores about {t / 60:.0f} min")
     return 0
+
+
+def fill_from(cpu: dict[str, float], missing: list[str], other: Path) -> list[str]:
+    """Give each missing node the CPU of ``other``'s node of the same name, where it has one (in place)."""
+    if not (other / "nodes").is_dir():
+        raise SystemExit(f"seed_makespan: --fill-from {other}: no nodes/ folder there; expected an alp reproduce --results folder")
+    taken = []
+    for n in missing:
+        f = other / "nodes" / node_file(n)
+        if f.exists():
+            cpu[n] = json.loads(f.read_text())["cpu_seconds"]
+            taken.append(n)
+    return taken
 
 
 def fill_missing(cpu: dict[str, float], missing: list[str]) -> list[str]:

@@ -22,3 +22,16 @@ def test_fill_missing_takes_the_median_of_the_same_kind_and_never_fills_pretrain
     assert sm.fill_missing(cpu, missing) == ["finetune/detect/d@d/s0", "finetune/depth/b@b/s0"]
     assert cpu["finetune/detect/d@d/s0"] == 20.0 and cpu["finetune/depth/b@b/s0"] == 7.0
     assert "pretrain/d/s0" not in cpu and "evaluate/detect/a@a/s0/test" not in cpu
+
+
+def test_fill_from_takes_the_same_named_node_of_another_run(tmp_path):
+    import json
+    import pytest
+    (tmp_path / "nodes").mkdir()
+    (tmp_path / "nodes" / sm.node_file("finetune/detect/a@a/s0")).write_text(json.dumps({"cpu_seconds": 33.0}))
+    cpu = {"pretrain/a/s0": 100.0}
+    missing = ["finetune/detect/a@a/s0", "finetune/depth/a@a/s0"]
+    assert sm.fill_from(cpu, missing, tmp_path) == ["finetune/detect/a@a/s0"]
+    assert cpu == {"pretrain/a/s0": 100.0, "finetune/detect/a@a/s0": 33.0}
+    with pytest.raises(SystemExit, match="no nodes/ folder"):
+        sm.fill_from(cpu, missing, tmp_path / "nowhere")
