@@ -210,6 +210,10 @@ def test_input_pool_is_avg_pool_bit_for_bit():
     frames = torch.randint(0, 256, (5, 120, 160, 3), dtype=torch.uint8, generator=g)
     for inp in (x, x * 1e-3 - 0.5, frames.permute(0, 3, 1, 2).float().div(255.0)):  # last: channels-last
         assert torch.equal(pool(inp), F.avg_pool2d(inp, 2))
+    from alp.models.policy import prepare_inputs  # the policy's frames: uint8 [B, H, W, 3]
+    bb = build_backbone("resnet18", 0.125)
+    plain = F.avg_pool2d(frames.permute(0, 3, 1, 2).float(), 2).mul_(1.0 / 255.0)
+    assert torch.equal(prepare_inputs(bb, frames), (plain - bb.mean) / bb.std)
     odd = torch.rand(2, 3, 7, 9, generator=g)
     assert torch.equal(pool(odd), F.avg_pool2d(odd, 2))
     a, b = x[:2].clone().requires_grad_(), x[:2].clone().requires_grad_()

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 from torch.distributions import Categorical
 
 from alp.models.backbone import Backbone
@@ -40,7 +39,7 @@ def prepare_inputs(backbone: nn.Module, rgb: torch.Tensor) -> torch.Tensor:
     """``[B, H, W, 3]`` uint8 -> the body's input ``[B, 3, H/2, W/2]`` float, channels-last in
     memory (pooled, then normalised). It has no parameters, so a PPO update computes it once
     per frame for all its epochs (``PPO.prepare_inputs``)."""
-    x = F.avg_pool2d(rgb.permute(0, 3, 1, 2).float(), 2).mul_(1.0 / 255.0)
+    x = backbone.input_pool(rgb.permute(0, 3, 1, 2).float()).mul_(1.0 / 255.0)  # AvgPool2x2: avg_pool2d, faster
     return (x - backbone.mean) / backbone.std
 
 
