@@ -77,7 +77,7 @@ def main() -> int:
     filled = fill_missing(cpu, missing) if a.fill_missing else []
     missing = [n for n in missing if n not in filled]
     total, t = makespan(plan, cpu, a.jobs)
-    note = (f" ({len(borrowed)} unfinished nodes measured in {a.fill_from})" if borrowed else "") + \
+    note = (f" ({len(borrowed)} nodes not measured here, taken from {a.fill_from})" if borrowed else "") + \
         (f" ({len(filled)} unfinished nodes filled with their kind's median)" if filled else "") + \
         (f" ({len(missing)} nodes not finished, left out)" if missing else "")
     print(f"seed {a.seed}: {len(cpu)} nodes, {total / 60:.0f} CPU-min; on {a.jobs} free cores about {t / 60:.0f} min{note}")
