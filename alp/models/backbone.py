@@ -84,7 +84,7 @@ class AvgPool2x2(nn.AvgPool2d):
     scalar by scalar, and the 2x2 pool of 120x160 views was a third of the thin backbone's
     forward pass (CRL's encoder). Three vectorised adds of the four strided quarters, in the
     kernel's order of summation (top-left, top-right, bottom-left, bottom-right), then the
-    division by 4, round exactly as it does (``tests/test_backbone.py`` checks the equality)."""
+    division by 4, round exactly as it does (``tests/test_models.py`` checks the equality)."""
 
     def __init__(self):
         super().__init__(2)
