@@ -287,3 +287,43 @@ def test_fast_update_matches_legacy_update():
     diff = sum(((a - b) ** 2).sum() for a, b in zip(old, new)).sqrt()
     assert moved > 1e-3 and diff < 1e-3 * moved
     assert abs(m_new["idm/loss"] - m_old["idm/loss"]) < 1e-5 and m_new["idm/windows"] == m_old["idm/windows"]
+
+
+def test_encode_float_is_the_backbone_in_float64_with_gradients_and_serves_simclr_and_cpc():
+    """encode_float (pool first, channels-last) must be the function ``backbone(x)`` computes: in
+    float64 the features and the parameters' gradients agree to 1e-10 (BatchNorm in training mode,
+    as in every contrastive update), and SimCLR's and CPC's losses (float32 frames) to rounding."""
+    import copy
+    from alp.models.heads import augment
+    from alp.models.policy import encode_float
+    from alp.ssl.objectives import CPC, SimCLR
+    torch.manual_seed(0)
+    bb = build_backbone("resnet18", 0.125).double().train()
+    ref = copy.deepcopy(bb)
+    x = torch.rand(6, 3, 48, 64, dtype=torch.float64)
+    fa, fb = encode_float(bb, x), ref(x)
+    assert torch.allclose(fa, fb, rtol=0, atol=1e-10) and fa.abs().max() > 1e-3
+    (fa ** 2).sum().backward()
+    (fb ** 2).sum().backward()
+    for (n, p), q in zip(bb.named_parameters(), ref.parameters()):
+        assert torch.allclose(p.grad, q.grad, rtol=0, atol=1e-10), n
+
+    frames = torch.randint(0, 256, (4, 48, 64, 3), dtype=torch.uint8)
+    sim = SimCLR(build_backbone("resnet18", 0.125))
+    with torch.no_grad():  # the reference: the same views through backbone(x)
+        loss = sim.loss({"rgb": frames}, torch.Generator().manual_seed(1))["loss"]
+        g = torch.Generator().manual_seed(1)
+        v = frames.permute(0, 3, 1, 2).float().div(255.0)
+        views = torch.cat([augment(v, g), augment(v, g)])
+        f = sim.backbone(views)
+        assert torch.allclose(loss, sim.head.loss(f[:4], f[4:])["loss"], rtol=1e-5, atol=0)
+    cpc = CPC(build_backbone("resnet18", 0.125))
+    batch = {"anchor": frames, "positive": frames.flip(0), "group": torch.tensor([0, 0, 1, 1]),
+             "offset": torch.ones(4, dtype=torch.long)}
+    with torch.no_grad():
+        got = cpc.loss(batch)["loss"]
+        both = torch.cat([frames, frames.flip(0)]).permute(0, 3, 1, 2).float().div(255.0)
+        z = cpc.proj(cpc.backbone(both))
+        from alp.rl.contrastive import masked_info_nce
+        want = masked_info_nce(cpc.pred(z[:4]), z[4:], batch["group"], cpc.temperature, cpc.normalize)["loss"]
+        assert torch.allclose(got, want, rtol=1e-5, atol=0)

@@ -23,6 +23,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from alp.models.heads import CRLHead, augment, mlp
+from alp.models.policy import encode_float, encode_rgb, has_input_stage
 from alp.rl.contrastive import masked_info_nce
 from alp.rl.intrinsic import to_chw_float
 from alp.ssl.frames import RecordedFrames
@@ -42,7 +43,9 @@ class SimCLR(nn.Module):
         x = to_chw_float(batch["rgb"])                          # [B, H, W, 3] -> [B, 3, H, W]
         B = x.shape[0]
         views = torch.cat([augment(x, generator), augment(x, generator)])
-        f = self.backbone(views)                                # one pass: BN statistics over both views
+        # one pass, so BN's statistics span both views; encode_float pools before normalising and
+        # runs channels-last, as CRL's encoder does (the same function, faster on a CPU)
+        f = encode_float(self.backbone, views)
         out = self.head.loss(f[:B], f[B:])
         out["chance"] = torch.tensor(1.0 / (2 * B - 1))
         return out
@@ -79,8 +82,10 @@ class CPC(nn.Module):
                 "group": torch.from_numpy(group[idx]), "offset": torch.from_numpy(k + 1)}
 
     def loss(self, batch: dict, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
-        a, p = to_chw_float(batch["anchor"]), to_chw_float(batch["positive"])
-        B = a.shape[0]
-        z = self.proj(self.backbone(torch.cat([a, p])))         # [2B, P]
+        frames = torch.cat([batch["anchor"], batch["positive"]])  # [2B, H, W, 3] uint8
+        B = frames.shape[0] // 2
+        # the policy's path for uint8 frames (pooled before the float work; see SimCLR.loss)
+        f = encode_rgb(self.backbone, frames) if has_input_stage(self.backbone) else self.backbone(to_chw_float(frames))
+        z = self.proj(f)                                        # [2B, P]
         q, zp = self.pred(z[:B]), z[B:]                          # prediction of the future frame's z
         return masked_info_nce(q, zp, batch["group"].to(z.device), self.temperature, self.normalize)
