@@ -18,3 +18,13 @@ def test_the_control_fails_without_vizdoom():
     code = "import sys; sys.modules['vizdoom'] = None\nimport alp.envs.doom_env\n"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode != 0 and "vizdoom" in r.stderr
+
+
+def test_the_cli_parser_builds_without_torch():
+    """`alp --help` and argument errors come in a fraction of a second: building the parser
+    imports neither torch (~2-3 CPU-s) nor the simulator."""
+    code = ("import sys\nfrom alp.cli import build_parser\nbuild_parser()\n"
+            "heavy = [m for m in ('torch', 'torchvision', 'vizdoom') if m in sys.modules]\n"
+            "assert not heavy, heavy\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr

@@ -64,7 +64,7 @@ def run_contrastive(cfg: dict, out: Path, args) -> int:
 
 
 def add_eval_policy(sub) -> None:
-    from alp.rl.evaluate import CHECKPOINTS
+    from alp.rl import CHECKPOINTS
 
     p = sub.add_parser("eval-policy", help="coverage of a run's exploration policy on fixed episodes",
                        description="Replay the same fixed episodes (scenes, starts, engine seeds, action seed) "

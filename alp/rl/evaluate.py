@@ -27,8 +27,7 @@ from tqdm import tqdm
 
 from alp.errors import UserError
 from alp.protocol import NUM_ACTIONS
-
-CHECKPOINTS = ("final", "start")
+from alp.rl import CHECKPOINTS
 
 
 def run_config(path: Path) -> dict:
@@ -78,7 +77,7 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
                     progress: bool = True) -> dict:
     """Run the fixed episodes; returns ``{"mean", "episodes": [{scene, index, coverage}], ...}``
     and keeps the paths for pictures under ``"trajectories"``."""
-    # imported here: the CLI imports this module to build its parser (CHECKPOINTS)
+    # imported here, where they are needed: importing this module stays light
     from alp.data.collect_eval import eval_poses
     from alp.envs.doom_env import make_env
     from alp.envs.scenes import resolve_scenes
