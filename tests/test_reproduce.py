@@ -228,6 +228,24 @@ def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path):
     assert _numbers(results / "report.md") == _numbers(results_ref / "report.md")
 
 
+def test_fresh_node_processes_compute_what_forked_ones_do(grid, tmp_path):
+    """Nodes forked from the preloaded server (the default) and nodes started as fresh interpreters
+    (``--node-start fresh``, the old way) give the same report and bit-identical weights."""
+    cache_ref, _, _ = grid
+    _alp(*ONE_ROW, "--cache", str(cache_ref), "--results", str(tmp_path / "reference"), *SMALL)
+    assert _last_run(cache_ref)["node_start"] == "forkserver"
+    cache = tmp_path / "cache"
+    _alp(*ONE_ROW, "--node-start", "fresh", "--cache", str(cache), "--results", str(tmp_path / "results"), *SMALL)
+    run = _last_run(cache)
+    assert run["node_start"] == "fresh" and len(run["executed"]) == 7 and not run["failed"]
+    assert _numbers(tmp_path / "results" / "report.md") == _numbers(tmp_path / "reference" / "report.md")
+    import torch
+    (fresh,) = cache.glob("pretrain/*/run/repr.pt")
+    a, b = (torch.load(p, weights_only=False)["state_dict"] for p in (fresh, cache_ref / fresh.relative_to(cache)))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert "$ alp pretrain" in (fresh.parent.parent / "log.txt").read_text()
+
+
 def test_ray_launcher_runs_the_changed_nodes_on_a_local_cluster(grid, tmp_path):
     pytest.importorskip("ray", reason="optional: pip install -e '.[ray]'")
     cache, _, _ = grid
@@ -257,7 +275,7 @@ def test_local_launcher_finishes_seed_by_seed(tmp_path, monkeypatch):
              node("finetune/b/s1", "pretrain/b/s1")]
     plan = Plan("smoke", 2, [], {n.name: n for n in nodes}, {}, {})
     started = []
-    monkeypatch.setattr(launch, "run_node_process", lambda cache, d: (started.append(d), (True, "", 0.0))[1])
+    monkeypatch.setattr(launch, "run_node_process", lambda cache, d, *a: (started.append(d), (True, "", 0.0))[1])
     done = {n.name: False for n in nodes}
     done["pretrain/b/s0"] = True  # served from the cache: its fine-tune is ready at once
     summary = launch.RunSummary()

@@ -109,9 +109,10 @@ def run_reproduce(args) -> int:
         md, html = build_report(results)
         print(f"alp reproduce: the cache's finished nodes of this plan copied to {results}; report: {md} ({html})")
         return 0
-    summary = run_plan(to_run, cache.resolve(), jobs=args.jobs, launcher=args.launcher,
+    summary = run_plan(to_run, cache.resolve(), jobs=args.jobs, launcher=args.launcher, node_start=args.node_start,
                        on_done=lambda name: sync_node(name, plan_json["nodes"][name], cache.resolve(), results, keep))
-    run = {**summary.to_json(), "jobs": args.jobs, "launcher": args.launcher, "cache": str(cache.resolve())}
+    run = {**summary.to_json(), "jobs": args.jobs, "launcher": args.launcher, "node_start": args.node_start,
+           "cache": str(cache.resolve())}
     from alp.reproduce.node import write_json
 
     write_json(run, cache / "last_run.json")
@@ -125,7 +126,7 @@ def run_reproduce(args) -> int:
 
 def add_commands(sub) -> None:
     from alp.reproduce.graph import OVERRIDE_TARGETS
-    from alp.reproduce.launch import LAUNCHERS
+    from alp.reproduce.launch import LAUNCHERS, NODE_STARTS
     from alp.reproduce.tables import TABLES
 
     p = sub.add_parser(
@@ -156,6 +157,9 @@ def add_commands(sub) -> None:
     p.add_argument("--jobs", type=int, default=1, help="nodes run at once (processes)")
     p.add_argument("--launcher", choices=LAUNCHERS, default="local",
                    help="local processes, or Ray tasks (a Ray cluster from RAY_ADDRESS, else a local one)")
+    p.add_argument("--node-start", choices=NODE_STARTS, default="forkserver",
+                   help="local launcher: fork each node from a server that imported torch and alp once "
+                        "(saves ~3-5 CPU-s a node), or start a fresh interpreter for each")
     p.add_argument("--weights", action="append", metavar="NAME=PATH", default=[],
                    help="a weights file, repeatable: imagenet=PATH, imagenet_simclr=PATH (rows that need one "
                         "say so)")

@@ -3,8 +3,12 @@
 Two launchers, both existing libraries rather than a scheduler of our own:
 
 - ``local``: the standard library's ``graphlib.TopologicalSorter`` hands out the nodes whose
-  inputs are done; a ``concurrent.futures`` thread pool starts each as a process
-  (``python -m alp.reproduce.node``) and waits for it.
+  inputs are done; a ``concurrent.futures`` thread pool starts each as a process and waits for
+  it. By default (``node_start="forkserver"``) a node's process is forked from a server that
+  imported torch, torchvision and alp's commands once (the standard library's ``forkserver``
+  start method, ``PRELOAD`` below): a fresh interpreter spends ~3-5 CPU-s importing them, which
+  every one of a cpu-scale seed's 57 nodes paid (docs/benchmarks.md). ``"fresh"`` starts each as
+  ``python -P -m alp.reproduce.node``, as before.
 - ``ray``: one Ray task per node, given its inputs' task refs, so Ray's own scheduler orders
   them and spreads them over the machines of a Ray cluster (``ray start --head`` on one,
   ``ray start --address ...`` on the others, ``RAY_ADDRESS`` set; a local one is started when
@@ -17,6 +21,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import graphlib
 import json
+import multiprocessing as mp
 import os
 import re
 import subprocess
@@ -30,6 +35,13 @@ from alp.reproduce.graph import Plan
 from alp.reproduce.node import read_result, write_json
 
 LAUNCHERS = ("local", "ray")
+NODE_STARTS = ("forkserver", "fresh")
+# What the fork server imports before it forks any node. Importing runs no torch kernel, so no
+# OpenMP or MKL thread pool exists yet to be broken by fork(); CUDA is not initialised either.
+PRELOAD = ("alp.reproduce.node", "torch", "torchvision", "alp.cli", "alp.cli.downstream", "alp.cli.pretrain",
+           "alp.downstream.api", "alp.downstream.detection", "alp.downstream.depth", "alp.rl.trainer",
+           "alp.rl.evaluate", "alp.rl.bench", "alp.data.collect_eval", "torch.utils.tensorboard", "matplotlib")
+_forkserver_lock = __import__("threading").Lock()
 
 
 @dataclass
@@ -46,17 +58,56 @@ class RunSummary:
                 "seconds": round(self.seconds, 1)}
 
 
-def run_node_process(cache: str, node_dir: str) -> tuple[bool, str, float]:
-    """Run one node as a child process; (ok, last lines of its log, seconds). The child stops
-    when this process dies (see ``alp.reproduce.node``), so a killed run leaves no node running."""
+def forkserver_context() -> mp.context.BaseContext | None:
+    """multiprocessing's forkserver context with ``PRELOAD`` imported in its server (started on
+    the first call); None where the platform has no forkserver (Windows)."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return None
+    from multiprocessing import forkserver
+
+    ctx = mp.get_context("forkserver")
+    with _forkserver_lock:
+        ctx.set_forkserver_preload(list(PRELOAD))
+        # The server is `python -c ...`, whose sys.path would start with the working directory: an
+        # `alp` folder there (another checkout) would shadow the one this launcher runs.
+        # PYTHONSAFEPATH=1 is `python -P` for it; run_forked checks that the modules match.
+        old = os.environ.get("PYTHONSAFEPATH")
+        os.environ["PYTHONSAFEPATH"] = "1"
+        try:
+            forkserver.ensure_running()
+        finally:
+            if old is None:
+                del os.environ["PYTHONSAFEPATH"]
+            else:
+                os.environ["PYTHONSAFEPATH"] = old
+    return ctx
+
+
+def run_node_process(cache: str, node_dir: str, start: str = "fresh") -> tuple[bool, str, float]:
+    """Run one node in a process of its own; (ok, last lines of its log, seconds). ``start``:
+    ``"forkserver"`` forks it from the preloaded server, ``"fresh"`` starts a new interpreter.
+    Either way the node stops when this process dies (see ``alp.reproduce.node``), so a killed
+    run leaves no node running."""
+    from alp.reproduce.node import run_forked
+
     t0 = time.time()
     d = Path(cache) / node_dir
-    env = {**os.environ, "ALP_REPRODUCE_PARENT": str(os.getpid()), "PYTHONUNBUFFERED": "1"}
+    ctx = forkserver_context() if start == "forkserver" else None
     with open(d / "log.txt", "a") as log:
         log.write(f"\n==== {time.strftime('%Y-%m-%d %H:%M:%S')} pid {os.getpid()}\n")
         log.flush()
-        rc = subprocess.call([sys.executable, "-P", "-m", "alp.reproduce.node", cache, node_dir], stdout=log,
-                             stderr=subprocess.STDOUT, env=env)
+        if ctx is not None:
+            import alp
+
+            proc = ctx.Process(target=run_forked, args=(cache, node_dir, alp.__file__, os.getpid()),
+                               name=node_dir)
+            proc.start()
+            proc.join()
+            rc = proc.exitcode
+        else:
+            env = {**os.environ, "ALP_REPRODUCE_PARENT": str(os.getpid()), "PYTHONUNBUFFERED": "1"}
+            rc = subprocess.call([sys.executable, "-P", "-m", "alp.reproduce.node", cache, node_dir], stdout=log,
+                                 stderr=subprocess.STDOUT, env=env)
     if rc == 0:
         return True, "", time.time() - t0
     tail = [ln for ln in (d / "log.txt").read_text(errors="replace").splitlines() if ln.strip()][-3:]
@@ -80,10 +131,13 @@ def _prepare(plan: Plan, cache: Path) -> dict[str, bool]:
 
 
 def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", log=print,
-             on_done=None) -> RunSummary:
-    """Run the plan's unfinished nodes; ``on_done(name)`` is called as each one finishes."""
+             on_done=None, node_start: str = "forkserver") -> RunSummary:
+    """Run the plan's unfinished nodes; ``on_done(name)`` is called as each one finishes.
+    ``node_start`` (local launcher): how a node's process starts, see ``NODE_STARTS``."""
     if launcher not in LAUNCHERS:
         raise UserError(f"--launcher {launcher!r}; valid: {', '.join(LAUNCHERS)}")
+    if node_start not in NODE_STARTS:
+        raise UserError(f"--node-start {node_start!r}; valid: {', '.join(NODE_STARTS)}")
     if jobs < 1:
         raise UserError(f"--jobs {jobs}; valid: 1 or more")
     t0 = time.time()
@@ -95,7 +149,10 @@ def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", lo
         f"({launcher}, jobs {jobs})")
     if todo:
         summary.on_done = on_done
-        (_run_ray if launcher == "ray" else _run_local)(plan, cache, jobs, done, summary, log)
+        if launcher == "ray":
+            _run_ray(plan, cache, jobs, done, summary, log)
+        else:
+            _run_local(plan, cache, jobs, done, summary, log, node_start)
     summary.seconds = time.time() - t0
     return summary
 
@@ -136,7 +193,8 @@ def restrict_to_seeds(plan: Plan, seeds: set[int]) -> Plan:
                 plan.rows, plan.methods)
 
 
-def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log) -> None:
+def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log,
+               node_start: str = "forkserver") -> None:
     """Run the plan's nodes in ``jobs`` processes, **seed by seed**: of the nodes whose inputs are
     ready, the lowest seed starts first (then plan order), and only when a process is free, so a
     run cut short (a session's end) leaves whole seeds finished rather than every seed's
@@ -164,7 +222,7 @@ def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summar
             ready.sort(key=priority)
             while ready and len(running) < jobs:
                 name = ready.pop(0)
-                running[pool.submit(run_node_process, str(cache), plan.nodes[name].dir)] = name
+                running[pool.submit(run_node_process, str(cache), plan.nodes[name].dir, node_start)] = name
             if not running:
                 continue  # everything left was cached or skipped
             finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)

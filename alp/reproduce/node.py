@@ -224,6 +224,61 @@ def _stop_with_parent() -> None:
         os.kill(os.getpid(), signal.SIGTERM)
 
 
+def _stop_with(pid: int) -> None:
+    """Send this process SIGTERM when process ``pid`` ends: a thread waits on a pidfd (Linux),
+    elsewhere it polls. For a node forked by the fork server, whose parent (the server) lives
+    as long as any node does, so the kernel's parent-death signal cannot tie it to the launcher."""
+    import select
+    import signal
+    import threading
+
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:  # the launcher is gone already
+        os.kill(os.getpid(), signal.SIGTERM)
+        return
+    except (AttributeError, OSError):
+        fd = None
+
+    def watch() -> None:
+        if fd is not None:
+            select.select([fd], [], [])
+        else:
+            while True:
+                time.sleep(1.0)
+                try:
+                    os.kill(pid, 0)
+                except ProcessLookupError:
+                    break
+                except PermissionError:
+                    pass
+        os.kill(os.getpid(), signal.SIGTERM)  # pretraining checkpoints on it, then exits
+
+    threading.Thread(target=watch, name="stop-with-launcher", daemon=True).start()
+
+
+def run_forked(cache: str, node_dir: str, alp_file: str, launcher_pid: int) -> None:
+    """``main`` for a node forked from ``alp.reproduce.launch``'s fork server, which imported torch
+    and alp already. Its output is appended to the node's log, as a fresh process's would be, and
+    it gets SIGTERM when the launcher (``launcher_pid``) ends. ``alp_file``: the launcher's
+    ``alp.__file__``, so that a server that imported another copy of alp refuses to run nodes."""
+    import alp
+
+    fd = os.open(Path(cache) / node_dir / "log.txt", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    for stream in (sys.stdout, sys.stderr):
+        stream.reconfigure(line_buffering=True, write_through=True)  # as PYTHONUNBUFFERED for a fresh one
+    if os.path.realpath(alp.__file__) != os.path.realpath(alp_file):
+        raise SystemExit(f"the fork server imported alp from {alp.__file__}, the launcher from {alp_file}; "
+                         f"run alp reproduce with --node-start fresh")
+    os.environ.pop("ALP_REPRODUCE_PARENT", None)  # for fresh processes only (_stop_with_parent)
+    _stop_with(int(launcher_pid))
+    sys.argv = ["alp"]
+    raise SystemExit(main([cache, node_dir]))
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     _stop_with_parent()
