@@ -146,3 +146,18 @@ def test_depth_accumulator_pools_pixels():
     assert r["rmse_image_mean"] == pytest.approx((1 + 3) / 2)
     assert r["mae"] == pytest.approx(5 / 3)
     assert (r["n_images"], r["n_pixels"], r["n_images_without_depth"]) == (3, 3, 1)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_evaluation_leaves_the_detections_as_given(backend):
+    """loadRes writes ids and areas into the result dicts it gets: the caller's detections must
+    come back unchanged (they are copied, dict by dict), so evaluating them again, or as the other
+    IoU type, gives the same numbers."""
+    import copy
+    imgs = gt_images()
+    gt = coco_from_images(imgs, COCO_CATEGORIES)
+    dets = dets_from(imgs, dx=6.0, score=0.95) + dets_from(imgs)  # misses ranked above the hits
+    before = copy.deepcopy(dets)
+    first = {t: coco_ap50(gt, dets, t, backend) for t in ("bbox", "segm")}
+    assert dets == before and 0 < first["bbox"]["ap50"] < 100
+    assert {t: coco_ap50(gt, dets, t, backend) for t in ("segm", "bbox")} == first

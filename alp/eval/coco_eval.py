@@ -100,7 +100,10 @@ def _load_results(gt, detections: list[dict], make_empty):
         return make_empty({"images": list(gt.dataset["images"]), "categories": list(gt.dataset["categories"]),
                            "annotations": []})
     with contextlib.redirect_stdout(io.StringIO()):
-        return gt.loadRes(copy.deepcopy(detections))  # loadRes writes ids/areas into its input
+        # loadRes sets keys (id, area, iscrowd, bbox or segmentation) on each result dict and changes
+        # nothing inside them, so a copy of each dict keeps the caller's list intact; a deepcopy of
+        # 50,000 masks' RLEs was ~3 s of a 500-image evaluation.
+        return gt.loadRes([dict(d) for d in detections])
 
 
 def _evaluator(backend: str, gt: COCO, detections: list[dict], iou_type: str):
