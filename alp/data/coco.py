@@ -504,7 +504,7 @@ class CocoDataset(torch.utils.data.Dataset):
 
     * ``image``: float32 tensor [3, H, W] in [0, 1].
     * ``target["boxes"]``: float32 [K, 4], XYXY pixels (``x2 = x + w``).
-    * ``target["labels"]``: int64 [K], category ids 1..6.
+    * ``target["labels"]``: int64 [K], category ids 1..8.
     * ``target["masks"]``: uint8 [K, H, W] in {0, 1}.
     * ``target["depth"]``: float32 [H, W], metres, 0 = invalid (only if ``load_depth``).
     * ``target["image_id"]``: int; ``target["area"]``: float32 [K] (mask pixels);
