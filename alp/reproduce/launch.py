@@ -26,13 +26,14 @@ import os
 import re
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from alp.errors import UserError
 from alp.reproduce.graph import Plan
-from alp.reproduce.node import read_result, write_json
+from alp.reproduce.node import read_result, run_forked, write_json
 
 LAUNCHERS = ("local", "ray")
 NODE_STARTS = ("forkserver", "fresh")
@@ -41,7 +42,7 @@ NODE_STARTS = ("forkserver", "fresh")
 PRELOAD = ("alp.reproduce.node", "torch", "torchvision", "alp.cli", "alp.cli.downstream", "alp.cli.pretrain",
            "alp.downstream.api", "alp.downstream.detection", "alp.downstream.depth", "alp.rl.trainer",
            "alp.rl.evaluate", "alp.rl.bench", "alp.data.collect_eval", "torch.utils.tensorboard", "matplotlib")
-_forkserver_lock = __import__("threading").Lock()
+_forkserver_lock = threading.Lock()
 
 
 @dataclass
@@ -88,8 +89,6 @@ def run_node_process(cache: str, node_dir: str, start: str = "fresh") -> tuple[b
     ``"forkserver"`` forks it from the preloaded server, ``"fresh"`` starts a new interpreter.
     Either way the node stops when this process dies (see ``alp.reproduce.node``), so a killed
     run leaves no node running."""
-    from alp.reproduce.node import run_forked
-
     t0 = time.time()
     d = Path(cache) / node_dir
     ctx = forkserver_context() if start == "forkserver" else None
