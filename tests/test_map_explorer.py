@@ -54,6 +54,42 @@ def test_occupied_cells_lie_on_the_true_walls(env_factory):
     assert np.mean(near) > 0.8, near
 
 
+class FullSearchExplorer(FrontierExplorer):
+    """The explorer as it was before the search stopped at a kept goal: always Dijkstra to
+    every cell."""
+
+    @staticmethod
+    def _search(cost, start, end=None):
+        return FrontierExplorer._search(cost, start)
+
+
+def test_a_kept_goal_search_stops_early_and_acts_as_the_full_search(env_factory):
+    """Exact: on a real walk of 300 steps, stopping Dijkstra once the kept goal is settled
+    gives the full search's action at every step (and keeps goals on most of them)."""
+    env = env_factory(scenes="freedoom2:MAP01")
+    obs, info = env.reset(seed=5)
+    assert info["depth"] is not None
+    fast, full = FrontierExplorer(), FullSearchExplorer()
+    early = []
+    stopped = FrontierExplorer._search
+    calls = {"end": 0}
+
+    def counting(cost, start, end=None):
+        calls["end"] += end is not None
+        return stopped(cost, start, end)
+
+    fast._search = counting
+    for t in range(300):
+        for ex in (fast, full):
+            ex.observe(info["depth"], info["pose"], bool(info.get("blocked", False)))
+        a, b = fast.act(), full.act()
+        assert a == b and fast.goal == full.goal, (t, a, b, fast.goal, full.goal)
+        obs, _, _, _, info = env.step(a)
+    moved = np.linalg.norm(np.asarray(fast.path_xy[-1]) - np.asarray(fast.path_xy[0]))
+    assert moved > 100.0  # it went somewhere (map units)
+    assert calls["end"] > 150, calls  # most steps kept their goal: the early stop was exercised
+
+
 def _run_dir(tmp_path, name):
     cfg = load_config(name, "smoke")
     save_config(cfg, tmp_path / name / "config.yaml")

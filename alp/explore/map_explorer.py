@@ -19,7 +19,8 @@ Each step:
      (scikit-image's ``MCP_Geometric``, Dijkstra on the 8-connected grid) runs from the
      agent to every cell, unknown cells costing ``unknown_cost`` (optimistic, as ANS);
      the goal is the nearest frontier at least ``min_goal_distance`` away, kept until
-     reached or no longer a frontier;
+     reached (while a goal is kept, the search stops once it reaches the goal: the same
+     path for less work);
   3. control: turn left or right until the path's point ``lookahead`` cells ahead lies
      within ``heading_tolerance`` degrees, then step forward. A blocked step marks the
      cell ahead occupied and replans.
@@ -203,10 +204,10 @@ class FrontierExplorer:
         return int(r), int(c), int(round(self.pose[2] / 30.0)) % 12
 
     # ---- planning -----------------------------------------------------------------
-    def _plan(self):
-        """-> (cumulative costs [h, w] of the crop, MCP object, crop offset) or None."""
+    def _crop(self):
+        """-> (crop of the grid [h, w], its inflated obstacles [h, w] bool, path costs [h, w],
+        the agent's cell in the crop, crop offset (r0, c0))."""
         from scipy import ndimage
-        from skimage.graph import MCP_Geometric
 
         g = self.map.grid
         known = np.argwhere(g != UNKNOWN)
@@ -219,9 +220,25 @@ class FrontierExplorer:
         cost[sub == OCCUPIED] = np.inf  # inflated cells stay passable (dearly): a start beside a wall is not stuck
         start = tuple(self.map.to_cell(self.pose[:2]) - (r0, c0))
         cost[start] = 1.0  # the agent's own cell is free whatever the inflation says
+        return sub, blocked, cost, start, (r0, c0)
+
+    @staticmethod
+    def _search(cost: np.ndarray, start: tuple, end: tuple | None = None):
+        """Dijkstra from ``start`` -> (cumulative costs [h, w], MCP object for tracebacks).
+
+        With ``end``, the search stops once ``end`` is settled: its cost and traceback are
+        those of the full search (Dijkstra settles cells in the same order up to there;
+        tests/test_map_explorer.py checks it), other cells may stay unsettled. Kept goals
+        need no more, and this is most of the planner's time (docs/benchmarks.md).
+        """
+        from skimage.graph import MCP_Geometric
+
         mcp = MCP_Geometric(cost, fully_connected=True)
-        dist, _ = mcp.find_costs([start])
-        return dist, mcp, (r0, c0), sub, blocked
+        if end is None:
+            dist, _ = mcp.find_costs([start])
+        else:
+            dist, _ = mcp.find_costs([start], ends=[end], find_all_ends=True)
+        return dist, mcp
 
     def _goals(self, sub: np.ndarray, blocked: np.ndarray, r0: int, c0: int) -> np.ndarray:
         """Candidate goal cells of the crop: frontiers (free beside unknown), and with
@@ -243,9 +260,9 @@ class FrontierExplorer:
     def _act(self) -> int:
         if self.map is None:
             return TURN_LEFT
-        dist, mcp, (r0, c0), sub, blocked = self._plan()
-        front = self._goals(sub, blocked, r0, c0) & np.isfinite(dist)
-        here = self.map.to_cell(self.pose[:2]) - (r0, c0)
+        sub, blocked, cost, start, (r0, c0) = self._crop()
+        here = np.asarray(start)
+        mcp = None
         if self.goal is not None:
             gr, gc = self.goal[0] - r0, self.goal[1] - c0
             inside = 0 <= gr < sub.shape[0] and 0 <= gc < sub.shape[1]
@@ -253,10 +270,15 @@ class FrontierExplorer:
             # kept until reached, even once it is seen (no longer a frontier): dropping a goal as
             # soon as a turn reveals it made the agent turn back and forth on the spot
             self.goal_age += 1
-            if not inside or reached or not np.isfinite(dist[gr, gc]) or blocked[gr, gc] or \
-                    self.goal_age > self.p["goal_patience"]:
+            if not inside or reached or blocked[gr, gc] or self.goal_age > self.p["goal_patience"]:
                 self.goal = None
+            else:
+                dist, mcp = self._search(cost, start, (gr, gc))
+                if not np.isfinite(dist[gr, gc]):
+                    self.goal = None
         if self.goal is None:
+            dist, mcp = self._search(cost, start)
+            front = self._goals(sub, blocked, r0, c0) & np.isfinite(dist)
             far = front & (np.maximum(*np.abs(np.indices(sub.shape) - here[:, None, None])) >=
                            self.p["min_goal_distance"])
             if not far.any():
