@@ -16,6 +16,25 @@ def resolutions() -> dict[str, "vzd.ScreenResolution"]:
             for name in dir(vzd.ScreenResolution) if name.startswith("RES_")}
 
 
+ENGINE_HOME = "_vizdoom"  # the engine's user folder, relative to the working directory
+
+
+def ensure_engine_home() -> None:
+    """Create the engine's user folder (``./_vizdoom``) before an engine starts.
+
+    Each engine creates it on start if it is missing, by a check and then a ``mkdir``. When two
+    engines start at the same instant in the same working directory (``alp reproduce --jobs 2``
+    starts two nodes together), the second ``mkdir`` fails with "File exists", the engine ends
+    with a fatal error, and ViZDoom's binding then crashes the Python process that started it
+    (SIGSEGV). An ``exist_ok`` creation here leaves the engines nothing to race over. A folder
+    that cannot be created is left to the engine to report, as before.
+    """
+    try:
+        os.makedirs(ENGINE_HOME, mode=0o700, exist_ok=True)
+    except OSError:
+        pass
+
+
 def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, labels: bool = True,
               info: bool = False, seed: int | None = None, obstacles: tuple[str, ...] = OBSTACLES) -> vzd.DoomGame:
     """An initialised, invisible DoomGame on the prepared copy of ``spec``'s map
@@ -58,6 +77,7 @@ def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, 
     if seed is not None:
         g.set_seed(int(seed) % (2**31))
     bind_engine(g)  # the engine process dies with this one (alp.envs.lifetime)
+    ensure_engine_home()
     g.init()
     return g
 
