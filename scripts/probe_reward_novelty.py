@@ -22,6 +22,12 @@ view draws; RND: the predictor's error):
 Each figure comes for the trained networks and for the same networks as initialised, which show
 how much of it the frames' content gives a reward that has learned nothing.
 
+``--infonce`` (CRL runs only) adds the same AUCs for another candidate reward: each frame's own
+InfoNCE loss (NT-Xent, both views, the mean of 4 view draws) against the other frames of a
+rollout-shaped batch (8 runs of 64 consecutive frames of the walk, 512 frames, as a cpu-scale
+rollout). That is "the contrastive loss" itself, negatives included, where CRL's reward is only its
+alignment term, 1 - sim.
+
 Issue 11 (docs/baselines.md, "Does CRL's reward see novelty?"): CRL's policies at cpu scale
 cover about as much as a random walk, more on some seeds and less on others, where RND-ALP's
 always cover more.
@@ -77,6 +83,31 @@ def rewards(nets, kind: str, frames: torch.Tensor) -> np.ndarray:
     return torch.stack(draws).mean(0).numpy()
 
 
+def infonce_rewards(nets, frames: torch.Tensor, chunk: int = 64, per_batch: int = 8, draws: int = 4) -> np.ndarray:
+    """Per-frame NT-Xent loss ``[N]`` of frames ``[N, H, W, 3]`` uint8 against the other frames of
+    batches of ``per_batch`` runs of ``chunk`` consecutive frames (a fixed shuffle of the runs),
+    averaged over ``draws`` view draws and over the frame's two views."""
+    import torch.nn.functional as F
+
+    rm = nets.reward_model
+    rm.generator = torch.Generator().manual_seed(0)
+    runs = torch.randperm(len(frames) // chunk, generator=torch.Generator().manual_seed(1)).tolist()
+    out = torch.zeros(draws, len(frames))
+    with torch.no_grad():
+        for d in range(draws):
+            for b in range(0, len(runs), per_batch):
+                idx = torch.cat([torch.arange(c * chunk, (c + 1) * chunk) for c in runs[b:b + per_batch]])
+                v1, v2 = rm.views(frames[idx])
+                z = torch.cat([rm.head.embed(rm._encode(v1)), rm.head.embed(rm._encode(v2))])  # [2B, D]
+                n = len(idx)
+                logits = z @ z.t() / rm.head.temperature
+                logits.fill_diagonal_(float("-inf"))
+                target = torch.cat([torch.arange(n, 2 * n), torch.arange(0, n)])
+                loss = F.cross_entropy(logits, target, reduction="none")
+                out[d, idx] = 0.5 * (loss[:n] + loss[n:])
+    return out.mean(0).numpy()
+
+
 def main(argv=None) -> int:
     from alp.rl.evaluate import run_config
     from alp.rl.networks import build_networks
@@ -85,11 +116,14 @@ def main(argv=None) -> int:
     ap.add_argument("run", type=Path)
     ap.add_argument("--steps", type=int, default=2048, help="frames per walk")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--infonce", action="store_true", help="also probe each frame's InfoNCE loss as a reward (CRL)")
     args = ap.parse_args(argv)
     cfg = run_config(args.run / "config.yaml")
     kind = cfg["reward"]["type"]
     if kind not in ("crl", "rnd"):
         raise SystemExit(f"{args.run}: reward.type={kind!r}; valid: a run with a crl or rnd reward")
+    if args.infonce and kind != "crl":
+        raise SystemExit(f"{args.run}: --infonce needs a crl reward, this run's is {kind!r}")
     blob = torch.load(args.run / "checkpoint.pt", map_location="cpu", weights_only=False)
     frames, where = {}, {}
     for split in ("train", "test"):
@@ -120,6 +154,10 @@ def main(argv=None) -> int:
         out[f"{pre}auc_test_vs_train"] = auc(r["test"], r["train"])
         out[f"{pre}cv_train"] = float(r["train"].std() / r["train"].mean())
         out[f"{pre}auc_unfamiliar_vs_familiar"] = auc(r["train"][unfamiliar], r["train"][familiar])
+        if args.infonce:
+            q = {split: infonce_rewards(nets, f) for split, f in frames.items()}
+            out[f"{pre}infonce_auc_test_vs_train"] = auc(q["test"], q["train"])
+            out[f"{pre}infonce_auc_unfamiliar_vs_familiar"] = auc(q["train"][unfamiliar], q["train"][familiar])
     print(f"{cfg['name']} (update {out['update']}): reward train {out['reward_train'][0]:.4g} ± "
           f"{out['reward_train'][1]:.2g}, test {out['reward_test'][0]:.4g} ± {out['reward_test'][1]:.2g}; "
           f"test/train {out['test_over_train']:.3f} (init {out['init_test_over_train']:.3f}), "
@@ -127,6 +165,10 @@ def main(argv=None) -> int:
           f"std/mean on train {out['cv_train']:.2f}; unfamiliar vs familiar AUC "
           f"{out['auc_unfamiliar_vs_familiar']:.3f} (init {out['init_auc_unfamiliar_vs_familiar']:.3f}; "
           f"{out['familiarity_thirds'][0]:.1f} vs {out['familiarity_thirds'][1]:.1f} recorded frames near)")
+    if args.infonce:
+        print(f"  InfoNCE loss as the reward: unfamiliar vs familiar AUC {out['infonce_auc_unfamiliar_vs_familiar']:.3f} "
+              f"(init {out['init_infonce_auc_unfamiliar_vs_familiar']:.3f}), test vs train AUC "
+              f"{out['infonce_auc_test_vs_train']:.3f} (init {out['init_infonce_auc_test_vs_train']:.3f})")
     if args.out:
         args.out.write_text(json.dumps(out, indent=1) + "\n")
     return 0
