@@ -1,7 +1,7 @@
 """How `alp reproduce` starts a node's process: forked from a preloaded server, or a fresh interpreter.
 
 Each round runs the same small grid twice into empty caches, once with ``--node-start forkserver``
-(the default) and once with ``--node-start fresh`` (every node a new ``python``, as before), in
+(every node forked) and once with ``--node-start fresh`` (every node a new ``python``, as before), in
 alternating order so both see the same load. It prints, per mode, the median over rounds of the
 grid's wall time and of the summed ``cpu_seconds`` of its nodes (their own records: self plus reaped
 children), and the ratios (fresh over forkserver). The nodes' metrics must come out identical.

@@ -201,16 +201,19 @@ def test_changed_config_redoes_exactly_its_dependents(grid, tmp_path):
 ONE_ROW = ["--scale", "smoke", "--only", "T4", "--methods", "rnd_alp", "--jobs", "2"]
 
 
-def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path):
+@pytest.mark.parametrize("node_start", ["fresh", "forkserver"])  # auto starts pretraining fresh
+def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path, node_start):
+    """SIGKILL the launcher while its pretraining node runs (the node stops with it, by the kernel's
+    parent-death signal when fresh, by a pidfd watch when forked), then rerun: the same report."""
     cache_ref, _, _ = grid
     _alp(*ONE_ROW, "--cache", str(cache_ref), "--results", str(tmp_path / "reference"), *SMALL)
     assert _last_run(cache_ref)["executed"] == []  # all 7 nodes were in the T3 grid
     results_ref = tmp_path / "reference"
     cache, results = tmp_path / "cache", tmp_path / "results"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen([sys.executable, "-m", "alp.cli", "reproduce", *ONE_ROW, "--cache", str(cache),
-                             "--results", str(results), *SMALL], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen([sys.executable, "-m", "alp.cli", "reproduce", *ONE_ROW, "--node-start", node_start,
+                             "--cache", str(cache), "--results", str(results), *SMALL], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 1200
     while not list(cache.glob("pretrain/*/run/checkpoint.pt")):  # pretraining is half way (update 4 of 8)
         assert proc.poll() is None and time.time() < deadline, "the run ended before it could be killed"
@@ -228,22 +231,60 @@ def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path):
     assert _numbers(results / "report.md") == _numbers(results_ref / "report.md")
 
 
-def test_fresh_node_processes_compute_what_forked_ones_do(grid, tmp_path):
-    """Nodes forked from the preloaded server (the default) and nodes started as fresh interpreters
-    (``--node-start fresh``, the old way) give the same report and bit-identical weights."""
-    cache_ref, _, _ = grid
-    _alp(*ONE_ROW, "--cache", str(cache_ref), "--results", str(tmp_path / "reference"), *SMALL)
-    assert _last_run(cache_ref)["node_start"] == "forkserver"
-    cache = tmp_path / "cache"
-    _alp(*ONE_ROW, "--node-start", "fresh", "--cache", str(cache), "--results", str(tmp_path / "results"), *SMALL)
-    run = _last_run(cache)
-    assert run["node_start"] == "fresh" and len(run["executed"]) == 7 and not run["failed"]
-    assert _numbers(tmp_path / "results" / "report.md") == _numbers(tmp_path / "reference" / "report.md")
+def _start_method_seen(q, restore: str | None) -> None:
+    """In a process forked by the fork server: the multiprocessing start method its own children get."""
+    import multiprocessing as mp
+
+    from alp.reproduce.node import like_a_fresh_process
+
+    if restore:
+        like_a_fresh_process(restore)
+    q.put(mp.get_start_method())
+
+
+def test_forked_nodes_start_their_workers_as_fresh_nodes_do():
+    """A process forked by the fork server defaults to "forkserver" for its own children (its
+    DataLoader workers became fresh interpreters that outlived a killed node); a node restores the
+    launcher's default first. And --node-start auto starts only pretraining nodes fresh."""
+    import multiprocessing as mp
+
+    from alp.reproduce.launch import forkserver_context, node_start_for
+
+    ctx = forkserver_context()
+    seen = []
+    for restore in (None, mp.get_start_method()):
+        q = ctx.Queue()
+        p = ctx.Process(target=_start_method_seen, args=(q, restore))
+        p.start()
+        seen.append(q.get(timeout=120))
+        p.join()
+    assert seen == ["forkserver", mp.get_start_method()] and mp.get_start_method() != "forkserver"
+    assert node_start_for("pretrain/rnd_alp-s0-0123", "auto") == "fresh"
+    assert {node_start_for(d, "auto") for d in ("finetune/detect-x", "evaluate/depth-x", "eval/test-x",
+                                                "policy/rnd-x")} == {"forkserver"}
+    assert node_start_for("pretrain/rnd_alp-s0-0123", "forkserver") == "forkserver"
+    assert node_start_for("finetune/detect-x", "fresh") == "fresh"
+
+
+def test_fresh_node_processes_compute_what_forked_ones_do(tmp_path):
+    """Nodes forked from the preloaded server (``--node-start forkserver``, every node) and nodes
+    started as fresh interpreters (``--node-start fresh``) give the same report and bit-identical
+    weights."""
+    runs = {}
+    for mode in ("forkserver", "fresh"):
+        cache = tmp_path / f"cache-{mode}"
+        _alp(*ONE_ROW, "--node-start", mode, "--cache", str(cache), "--results", str(tmp_path / mode), *SMALL)
+        run = _last_run(cache)
+        assert run["node_start"] == mode and len(run["executed"]) == 7 and not run["failed"]
+        runs[mode] = cache
+    assert _numbers(tmp_path / "fresh" / "report.md") == _numbers(tmp_path / "forkserver" / "report.md")
     import torch
-    (fresh,) = cache.glob("pretrain/*/run/repr.pt")
-    a, b = (torch.load(p, weights_only=False)["state_dict"] for p in (fresh, cache_ref / fresh.relative_to(cache)))
+    (fresh,) = runs["fresh"].glob("pretrain/*/run/repr.pt")
+    forked = runs["forkserver"] / fresh.relative_to(runs["fresh"])
+    a, b = (torch.load(p, weights_only=False)["state_dict"] for p in (fresh, forked))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert "$ alp pretrain" in (fresh.parent.parent / "log.txt").read_text()
+    assert "$ alp pretrain" in (forked.parent.parent / "log.txt").read_text()
 
 
 def test_ray_launcher_runs_the_changed_nodes_on_a_local_cluster(grid, tmp_path):

@@ -157,9 +157,11 @@ def add_commands(sub) -> None:
     p.add_argument("--jobs", type=int, default=1, help="nodes run at once (processes)")
     p.add_argument("--launcher", choices=LAUNCHERS, default="local",
                    help="local processes, or Ray tasks (a Ray cluster from RAY_ADDRESS, else a local one)")
-    p.add_argument("--node-start", choices=NODE_STARTS, default="forkserver",
+    p.add_argument("--node-start", choices=NODE_STARTS, default="auto",
                    help="local launcher: fork each node from a server that imported torch and alp once "
-                        "(saves ~3-5 CPU-s a node), or start a fresh interpreter for each")
+                        "(saves ~3-5 CPU-s a node), or start a fresh interpreter for each; auto (the "
+                        "default) forks all but pretraining nodes, whose multi-threaded learners ran "
+                        "slower forked")
     p.add_argument("--weights", action="append", metavar="NAME=PATH", default=[],
                    help="a weights file, repeatable: imagenet=PATH, imagenet_simclr=PATH (rows that need one "
                         "say so)")

@@ -4,11 +4,14 @@ Two launchers, both existing libraries rather than a scheduler of our own:
 
 - ``local``: the standard library's ``graphlib.TopologicalSorter`` hands out the nodes whose
   inputs are done; a ``concurrent.futures`` thread pool starts each as a process and waits for
-  it. By default (``node_start="forkserver"``) a node's process is forked from a server that
-  imported torch, torchvision and alp's commands once (the standard library's ``forkserver``
-  start method, ``PRELOAD`` below): a fresh interpreter spends ~3-5 CPU-s importing them, which
-  every one of a cpu-scale seed's 57 nodes paid (docs/benchmarks.md). ``"fresh"`` starts each as
-  ``python -P -m alp.reproduce.node``, as before.
+  it. A node's process is forked from a server that imported torch, torchvision and alp's
+  commands once (the standard library's ``forkserver`` start method, ``PRELOAD`` below): a fresh
+  interpreter spends ~3-5 CPU-s importing them, as much as a smoke-scale node's own work
+  (docs/benchmarks.md). Pretraining nodes are the exception under the default ``"auto"``: they
+  start as ``python -P -m alp.reproduce.node``: their 2-thread learners used 1.16-1.25x the CPU in
+  forked processes when two runs shared the cores (measured side by side; the cause is not found),
+  and a pretraining run is long enough that its imports are < 1 % of it.
+  ``"forkserver"`` forks every node, ``"fresh"`` starts every node anew.
 - ``ray``: one Ray task per node, given its inputs' task refs, so Ray's own scheduler orders
   them and spreads them over the machines of a Ray cluster (``ray start --head`` on one,
   ``ray start --address ...`` on the others, ``RAY_ADDRESS`` set; a local one is started when
@@ -36,7 +39,8 @@ from alp.reproduce.graph import Plan
 from alp.reproduce.node import read_result, run_forked, write_json
 
 LAUNCHERS = ("local", "ray")
-NODE_STARTS = ("forkserver", "fresh")
+NODE_STARTS = ("auto", "forkserver", "fresh")
+FRESH_KINDS = ("pretrain",)  # node kinds that "auto" starts as fresh interpreters (module docstring)
 # What the fork server imports before it forks any node. Importing runs no torch kernel, so no
 # OpenMP or MKL thread pool exists yet to be broken by fork(); CUDA is not initialised either.
 PRELOAD = ("alp.reproduce.node", "torch", "torchvision", "alp.cli", "alp.cli.downstream", "alp.cli.pretrain",
@@ -84,6 +88,13 @@ def forkserver_context() -> mp.context.BaseContext | None:
     return ctx
 
 
+def node_start_for(node_dir: str, node_start: str) -> str:
+    """How the node in ``node_dir`` (``KIND/...``) starts under ``node_start``: "forkserver" or "fresh"."""
+    if node_start == "auto":
+        return "fresh" if node_dir.split("/", 1)[0] in FRESH_KINDS else "forkserver"
+    return node_start
+
+
 def run_node_process(cache: str, node_dir: str, start: str = "fresh") -> tuple[bool, str, float]:
     """Run one node in a process of its own; (ok, last lines of its log, seconds). ``start``:
     ``"forkserver"`` forks it from the preloaded server, ``"fresh"`` starts a new interpreter.
@@ -98,8 +109,8 @@ def run_node_process(cache: str, node_dir: str, start: str = "fresh") -> tuple[b
         if ctx is not None:
             import alp
 
-            proc = ctx.Process(target=run_forked, args=(cache, node_dir, alp.__file__, os.getpid()),
-                               name=node_dir)
+            proc = ctx.Process(target=run_forked, args=(cache, node_dir, alp.__file__, os.getpid(),
+                                                        mp.get_start_method()), name=node_dir)
             proc.start()
             proc.join()
             rc = proc.exitcode
@@ -130,7 +141,7 @@ def _prepare(plan: Plan, cache: Path) -> dict[str, bool]:
 
 
 def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", log=print,
-             on_done=None, node_start: str = "forkserver") -> RunSummary:
+             on_done=None, node_start: str = "auto") -> RunSummary:
     """Run the plan's unfinished nodes; ``on_done(name)`` is called as each one finishes.
     ``node_start`` (local launcher): how a node's process starts, see ``NODE_STARTS``."""
     if launcher not in LAUNCHERS:
@@ -193,7 +204,7 @@ def restrict_to_seeds(plan: Plan, seeds: set[int]) -> Plan:
 
 
 def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log,
-               node_start: str = "forkserver") -> None:
+               node_start: str = "auto") -> None:
     """Run the plan's nodes in ``jobs`` processes, **seed by seed**: of the nodes whose inputs are
     ready, the lowest seed starts first (then plan order), and only when a process is free, so a
     run cut short (a session's end) leaves whole seeds finished rather than every seed's
@@ -221,7 +232,8 @@ def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summar
             ready.sort(key=priority)
             while ready and len(running) < jobs:
                 name = ready.pop(0)
-                running[pool.submit(run_node_process, str(cache), plan.nodes[name].dir, node_start)] = name
+                d = plan.nodes[name].dir
+                running[pool.submit(run_node_process, str(cache), d, node_start_for(d, node_start))] = name
             if not running:
                 continue  # everything left was cached or skipped
             finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)

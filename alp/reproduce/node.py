@@ -257,13 +257,27 @@ def _stop_with(pid: int) -> None:
     threading.Thread(target=watch, name="stop-with-launcher", daemon=True).start()
 
 
-def run_forked(cache: str, node_dir: str, alp_file: str, launcher_pid: int) -> None:
+def like_a_fresh_process(start_method: str) -> None:
+    """Make a node forked from the fork server start its own processes as a fresh one would.
+
+    A process forked by multiprocessing's forkserver gets "forkserver" as its default start
+    method. A node's DataLoader workers then came from a fork server of the node's own: fresh
+    interpreters that imported torch again for every loader (each epoch, each validation), and that
+    outlived a killed node, because their parent was that server, not the node."""
+    import multiprocessing as mp
+
+    mp.set_start_method(start_method, force=True)
+
+
+def run_forked(cache: str, node_dir: str, alp_file: str, launcher_pid: int, start_method: str = "fork") -> None:
     """``main`` for a node forked from ``alp.reproduce.launch``'s fork server, which imported torch
     and alp already. Its output is appended to the node's log, as a fresh process's would be, and
     it gets SIGTERM when the launcher (``launcher_pid``) ends. ``alp_file``: the launcher's
-    ``alp.__file__``, so that a server that imported another copy of alp refuses to run nodes."""
+    ``alp.__file__``, so that a server that imported another copy of alp refuses to run nodes.
+    ``start_method``: the launcher's multiprocessing default, which a fresh node would have."""
     import alp
 
+    like_a_fresh_process(start_method)
     fd = os.open(Path(cache) / node_dir / "log.txt", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     os.dup2(fd, 1)
     os.dup2(fd, 2)
