@@ -242,10 +242,10 @@ def _start_method_seen(q, restore: str | None) -> None:
     q.put(mp.get_start_method())
 
 
-def test_forked_nodes_start_their_workers_as_fresh_nodes_do():
+def test_forked_nodes_start_their_workers_as_fresh_nodes_do(tmp_path):
     """A process forked by the fork server defaults to "forkserver" for its own children (its
     DataLoader workers became fresh interpreters that outlived a killed node); a node restores the
-    launcher's default first. And --node-start auto starts only pretraining nodes fresh."""
+    launcher's default first. And --node-start auto starts only multi-threaded pretraining nodes fresh."""
     import multiprocessing as mp
 
     from alp.reproduce.launch import forkserver_context, node_start_for
@@ -259,11 +259,18 @@ def test_forked_nodes_start_their_workers_as_fresh_nodes_do():
         seen.append(q.get(timeout=120))
         p.join()
     assert seen == ["forkserver", mp.get_start_method()] and mp.get_start_method() != "forkserver"
-    assert node_start_for("pretrain/rnd_alp-s0-0123", "auto") == "fresh"
-    assert {node_start_for(d, "auto") for d in ("finetune/detect-x", "evaluate/depth-x", "eval/test-x",
-                                                "policy/rnd-x")} == {"forkserver"}
-    assert node_start_for("pretrain/rnd_alp-s0-0123", "forkserver") == "forkserver"
-    assert node_start_for("finetune/detect-x", "fresh") == "fresh"
+    from alp.reproduce.graph import Node
+
+    def node(kind, threads=None):
+        return Node(f"{kind}/x/s0", kind, "0123", (), f"{kind}/x-0123", {} if threads is None else {"threads": threads})
+
+    assert [node_start_for(node("pretrain", t), "auto") for t in (2, 0, 1)] == ["fresh", "fresh", "forkserver"]
+    assert {node_start_for(node(k), "auto") for k in ("finetune", "evaluate", "eval", "policy")} == {"forkserver"}
+    assert node_start_for(node("pretrain", 2), "forkserver") == "forkserver"
+    assert node_start_for(node("finetune"), "fresh") == "fresh"
+    for scale, threads in (("cpu", 2), ("smoke", 1)):  # what the scales resolve to
+        plan = Planner(scale, 1, tmp_path).plan(["T4"], methods={"rnd_alp"})
+        assert plan.nodes["pretrain/rnd_alp/s0"].spec["threads"] == threads
 
 
 def test_fresh_node_processes_compute_what_forked_ones_do(tmp_path):

@@ -83,6 +83,11 @@ def make_key(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+def learner_threads(cfg: dict) -> int:
+    """Torch threads a pretraining config's update runs on (0: torch's default, all cores)."""
+    return int(cfg.get("learner_threads") or cfg.get("torch_threads") or 0)
+
+
 @dataclass
 class Node:
     """One step of the grid. ``argv`` lists the ``alp`` commands it runs (paths filled in);
@@ -262,7 +267,8 @@ class Planner:
         key = make_key({"kind": "pretrain", "config": cfg, "inputs": inputs, "code": code_version("pretrain")})
         return self._add(Node(name, "pretrain", key, tuple(deps), self._dir("pretrain", name, key),
                               {"method": method, "config": m.config, "scale": self.scale, "overrides": overrides,
-                               "representation": m.representation, "keep_files": seed == 0}))
+                               "representation": m.representation, "keep_files": seed == 0,
+                               "threads": learner_threads(cfg)}))
 
     def policy_node(self, method: str, seed: int) -> Node:
         pre = self.pretrain_node(method, seed)

@@ -7,10 +7,11 @@ Two launchers, both existing libraries rather than a scheduler of our own:
   it. A node's process is forked from a server that imported torch, torchvision and alp's
   commands once (the standard library's ``forkserver`` start method, ``PRELOAD`` below): a fresh
   interpreter spends ~3-5 CPU-s importing them, as much as a smoke-scale node's own work
-  (docs/benchmarks.md). Pretraining nodes are the exception under the default ``"auto"``: they
-  start as ``python -P -m alp.reproduce.node``: their 2-thread learners used 1.16-1.25x the CPU in
-  forked processes when two runs shared the cores (measured side by side; the cause is not found),
-  and a pretraining run is long enough that its imports are < 1 % of it.
+  (docs/benchmarks.md). Under the default ``"auto"``, pretraining nodes whose update runs on more
+  than one torch thread (the cpu scale's 2) are the exception: they start as ``python -P -m
+  alp.reproduce.node``, because such learners used 1.16-1.25x the CPU in forked processes when two
+  runs shared the cores (measured side by side; the cause is not found; one thread showed nothing),
+  and a run that long spends < 1 % of itself on imports.
   ``"forkserver"`` forks every node, ``"fresh"`` starts every node anew.
 - ``ray``: one Ray task per node, given its inputs' task refs, so Ray's own scheduler orders
   them and spreads them over the machines of a Ray cluster (``ray start --head`` on one,
@@ -40,7 +41,7 @@ from alp.reproduce.node import read_result, run_forked, write_json
 
 LAUNCHERS = ("local", "ray")
 NODE_STARTS = ("auto", "forkserver", "fresh")
-FRESH_KINDS = ("pretrain",)  # node kinds that "auto" starts as fresh interpreters (module docstring)
+FRESH_KINDS = ("pretrain",)  # node kinds that "auto" starts fresh when multi-threaded (module docstring)
 # What the fork server imports before it forks any node. Importing runs no torch kernel, so no
 # OpenMP or MKL thread pool exists yet to be broken by fork(); CUDA is not initialised either.
 PRELOAD = ("alp.reproduce.node", "torch", "torchvision", "alp.cli", "alp.cli.downstream", "alp.cli.pretrain",
@@ -88,10 +89,11 @@ def forkserver_context() -> mp.context.BaseContext | None:
     return ctx
 
 
-def node_start_for(node_dir: str, node_start: str) -> str:
-    """How the node in ``node_dir`` (``KIND/...``) starts under ``node_start``: "forkserver" or "fresh"."""
+def node_start_for(node, node_start: str) -> str:
+    """How ``node`` (a ``graph.Node``) starts under ``node_start``: "forkserver" or "fresh"."""
     if node_start == "auto":
-        return "fresh" if node_dir.split("/", 1)[0] in FRESH_KINDS else "forkserver"
+        multi = node.spec.get("threads", 1) != 1  # 0: torch's default, all cores
+        return "fresh" if node.kind in FRESH_KINDS and multi else "forkserver"
     return node_start
 
 
@@ -232,8 +234,9 @@ def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summar
             ready.sort(key=priority)
             while ready and len(running) < jobs:
                 name = ready.pop(0)
-                d = plan.nodes[name].dir
-                running[pool.submit(run_node_process, str(cache), d, node_start_for(d, node_start))] = name
+                node = plan.nodes[name]
+                start = node_start_for(node, node_start)
+                running[pool.submit(run_node_process, str(cache), node.dir, start)] = name
             if not running:
                 continue  # everything left was cached or skipped
             finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
