@@ -160,8 +160,8 @@ def add_commands(sub) -> None:
     p.add_argument("--node-start", choices=NODE_STARTS, default="auto",
                    help="local launcher: fork each node from a server that imported torch and alp once "
                         "(saves ~3-5 CPU-s a node), or start a fresh interpreter for each; auto (the "
-                        "default) forks all but pretraining nodes with multi-threaded learners, which ran "
-                        "slower forked")
+                        "default) forks all but pretraining nodes with multi-threaded learners, which "
+                        "ran slower forked in some runs")
     p.add_argument("--weights", action="append", metavar="NAME=PATH", default=[],
                    help="a weights file, repeatable: imagenet=PATH, imagenet_simclr=PATH (rows that need one "
                         "say so)")

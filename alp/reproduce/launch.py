@@ -9,9 +9,9 @@ Two launchers, both existing libraries rather than a scheduler of our own:
   interpreter spends ~3-5 CPU-s importing them, as much as a smoke-scale node's own work
   (docs/benchmarks.md). Under the default ``"auto"``, pretraining nodes whose update runs on more
   than one torch thread (the cpu scale's 2) are the exception: they start as ``python -P -m
-  alp.reproduce.node``, because such learners used 1.16-1.25x the CPU in forked processes when two
-  runs shared the cores (measured side by side; the cause is not found; one thread showed nothing),
-  and a run that long spends < 1 % of itself on imports.
+  alp.reproduce.node``, a precaution: in two of three side-by-side runs such learners used
+  1.16-1.25x the CPU forked when two runs shared the cores (in the third, the same; with one thread,
+  no difference), and a run that long spends < 1 % of itself on imports.
   ``"forkserver"`` forks every node, ``"fresh"`` starts every node anew.
 - ``ray``: one Ray task per node, given its inputs' task refs, so Ray's own scheduler orders
   them and spreads them over the machines of a Ray cluster (``ray start --head`` on one,
