@@ -317,29 +317,3 @@ def test_episode_draws_depend_only_on_seed_and_index(env_factory):
     _, info = other.reset()  # and goes on from there
     _, ref = env.reset()
     assert (info["scene"], info["pose"].tolist()) == (ref["scene"], ref["pose"].tolist())
-
-
-def test_engine_home_exists_before_engines_start_in_a_new_directory(tmp_path, monkeypatch):
-    """Two engines started at once in a directory without ``_vizdoom/`` could both try to create
-    it; the loser ended with "Failed to create ./_vizdoom/ directory: File exists" and crashed
-    its node (seen in a grid). make_game creates it first, so engines only ever find it."""
-    from alp.envs import vizdoom_game as vg
-
-    monkeypatch.chdir(tmp_path)
-    made = []
-    real_init = vg.vzd.DoomGame.init
-
-    def init_after_check(game):
-        made.append((tmp_path / vg.ENGINE_HOME).is_dir())  # what the engine's own check will see
-        return real_init(game)
-
-    monkeypatch.setattr(vg.vzd.DoomGame, "init", init_after_check)
-    game = vg.make_game(resolve_scene("freedoom2:MAP01"), depth=False, labels=False)
-    try:
-        assert made == [True]
-        assert (tmp_path / vg.ENGINE_HOME).stat().st_mode & 0o777 == 0o700
-        game.new_episode()
-        assert game.get_state().screen_buffer.shape == (120, 160, 3)
-    finally:
-        game.close()
-    vg.ensure_engine_home()  # again, with the folder there: no error

@@ -12,6 +12,10 @@ on themselves (:func:`die_with_parent`). The engine is started through a small l
 the same arguments, so the engine itself is unchanged. ViZDoom's launching thread waits
 for the engine as long as it runs, so the signal comes exactly when the owner goes.
 
+The launcher also starts the engine in its own working directory (``bind_engine``'s
+``home``): the engine creates its user folder ``./_vizdoom/`` relative to its working
+directory, with no option to put it elsewhere, and would otherwise litter the user's.
+
 The kernel ties the signal to the creating *thread*: a vector env made by a thread that
 ends while the env is still in use (by another thread) would lose its workers. alp makes
 its envs in the thread that uses them.
@@ -30,15 +34,19 @@ from pathlib import Path
 
 PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
 OWNER_ENV = "ALP_ENGINE_OWNER"  # pid of the process that starts an engine, checked by the launcher
+HOME_ENV = "ALP_ENGINE_HOME"  # the engine's working directory, entered by the launcher
 
 # Run by the launcher: ask for SIGKILL when the parent goes, give up if it is already gone
-# (it died between fork and prctl), then become the engine.
+# (it died between fork and prctl), enter the engine's home, then become the engine.
 _LAUNCH_CODE = """\
 import ctypes, os, signal, sys
 ctypes.CDLL(None).prctl({pdeathsig}, int(signal.SIGKILL), 0, 0, 0)
 owner = os.environ.get({owner_env!r})
 if owner and os.getppid() != int(owner):
     sys.exit(1)
+home = os.environ.get({home_env!r})
+if home and os.path.isdir(home):
+    os.chdir(home)
 os.execv({engine!r}, [{engine!r}] + sys.argv[1:])
 """
 
@@ -81,7 +89,7 @@ def engine_launcher() -> str | None:
     engine = _real_engine()
     if not os.path.isfile(engine):
         return None
-    code = _LAUNCH_CODE.format(pdeathsig=PR_SET_PDEATHSIG, owner_env=OWNER_ENV, engine=engine)
+    code = _LAUNCH_CODE.format(pdeathsig=PR_SET_PDEATHSIG, owner_env=OWNER_ENV, home_env=HOME_ENV, engine=engine)
     # /bin/sh, then python: a shebang line cannot hold a long or spaced interpreter path.
     script = f"#!/bin/sh\nexec {shlex.quote(sys.executable)} -S -c {shlex.quote(code)} \"$@\"\n"
     digest = hashlib.sha256(script.encode()).hexdigest()[:12]
@@ -113,9 +121,17 @@ def _exec_folder() -> Path | None:
     return None
 
 
-def bind_engine(game) -> None:
-    """Make the engine that ``game.init()`` will start die with this process."""
+def bind_engine(game, home: str | os.PathLike | None = None) -> bool:
+    """Make the engine that ``game.init()`` will start die with this process and, if ``home``
+    (an absolute path) is given, run in that working directory. Returns False where there is
+    no launcher (the engine then starts directly, in this process's working directory)."""
     launcher = engine_launcher()
-    if launcher is not None:
-        os.environ[OWNER_ENV] = str(os.getpid())
-        game.set_vizdoom_path(launcher)
+    if launcher is None:
+        return False
+    os.environ[OWNER_ENV] = str(os.getpid())
+    if home is not None:
+        os.environ[HOME_ENV] = os.fspath(home)
+    else:
+        os.environ.pop(HOME_ENV, None)
+    game.set_vizdoom_path(launcher)
+    return True

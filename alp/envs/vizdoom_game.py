@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import vizdoom as vzd
 
@@ -16,11 +17,20 @@ def resolutions() -> dict[str, "vzd.ScreenResolution"]:
             for name in dir(vzd.ScreenResolution) if name.startswith("RES_")}
 
 
-ENGINE_HOME = "_vizdoom"  # the engine's user folder, relative to the working directory
+ENGINE_HOME = "_vizdoom"  # the engine's user folder, relative to the engine's working directory
 
 
-def ensure_engine_home() -> None:
-    """Create the engine's user folder (``./_vizdoom``) before an engine starts.
+def engine_home() -> Path:
+    """The engines' working directory: ``$ALP_CACHE/vizdoom`` (default ``~/.cache/alp/vizdoom``).
+
+    An engine writes its user folder ``./_vizdoom/`` (relative to its working directory, by a
+    path built into the engine) and its settings file ``_vizdoom.ini`` there; alp starts its
+    engines here so that nothing of theirs lands in the user's working directory."""
+    return (Path(os.environ.get("ALP_CACHE", Path.home() / ".cache" / "alp")) / "vizdoom").absolute()
+
+
+def ensure_engine_home(where: str | os.PathLike = ".") -> None:
+    """Create the engine's user folder (``WHERE/_vizdoom``) before an engine starts in ``where``.
 
     Each engine creates it on start if it is missing, by a check and then a ``mkdir``. When two
     engines start at the same instant in the same working directory (``alp reproduce --jobs 2``
@@ -30,7 +40,7 @@ def ensure_engine_home() -> None:
     that cannot be created is left to the engine to report, as before.
     """
     try:
-        os.makedirs(ENGINE_HOME, mode=0o700, exist_ok=True)
+        os.makedirs(os.path.join(where, ENGINE_HOME), mode=0o700, exist_ok=True)
     except OSError:
         pass
 
@@ -50,8 +60,10 @@ def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, 
         raise UserError(f"unknown resolution {resolution!r}; valid: {', '.join(sorted(res, key=lambda r: int(r.split('x')[0])))}")
     g = vzd.DoomGame()
     prepared, _ = prepare_wad(spec.wad_path, spec.iwad, tuple(obstacles))
-    g.set_doom_game_path(spec.wad_path if spec.iwad else os.path.join(os.path.dirname(vzd.__file__), "freedoom2.wad"))
-    g.set_doom_scenario_path(str(prepared))
+    # Absolute paths: the engine runs in engine_home(), not in this process's working directory.
+    iwad = spec.wad_path if spec.iwad else os.path.join(os.path.dirname(vzd.__file__), "freedoom2.wad")
+    g.set_doom_game_path(os.path.abspath(iwad))
+    g.set_doom_scenario_path(os.path.abspath(prepared))
     g.set_doom_map(spec.map)
     g.set_screen_resolution(res[resolution.lower()])
     g.set_screen_format(vzd.ScreenFormat.RGB24)
@@ -76,8 +88,13 @@ def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, 
                                     vzd.GameVariable.POSITION_Z, vzd.GameVariable.ANGLE])
     if seed is not None:
         g.set_seed(int(seed) % (2**31))
-    bind_engine(g)  # the engine process dies with this one (alp.envs.lifetime)
-    ensure_engine_home()
+    home = engine_home()
+    g.set_doom_config_path(str(home / "_vizdoom.ini"))  # also where the engine is started directly
+    ensure_engine_home(home)  # creates home too
+    # The engine dies with this process and runs in home (alp.envs.lifetime); without the
+    # launcher (not Linux) it runs here and makes ./_vizdoom, created first against the race.
+    if not bind_engine(g, home):
+        ensure_engine_home()
     g.init()
     return g
 
