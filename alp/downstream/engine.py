@@ -21,62 +21,10 @@ from torch.utils.data import DataLoader, Dataset, Subset
 
 from alp.errors import UserError
 from alp.fileio import atomic_torch_save
+from alp.models.load import load_body_state_dict, torch_load, unwrap_state_dict  # noqa: F401  (their home is alp.models)
 from alp.provenance import code_version  # noqa: F401  (re-exported: results record it)
 
 # ----------------------------------------------------------------------------- init
-
-
-def unwrap_state_dict(obj) -> tuple[dict[str, torch.Tensor], dict]:
-    """A loaded ``repr.pt`` / checkpoint -> (plain state dict, metadata such as arch/width).
-
-    Accepts a plain ``{key: tensor}`` dict or one wrapped as ``{"state_dict": ..., "arch": ...}``
-    (or ``"model"``). Strips a DDP ``module.`` prefix and a classifier (``fc.*``, ViT ``heads.*``): not part of the body.
-    """
-    meta: dict = {}
-    if isinstance(obj, dict):
-        for key in ("state_dict", "model"):
-            if isinstance(obj.get(key), dict):
-                meta = {k: v for k, v in obj.items() if k != key and not isinstance(v, (dict, torch.Tensor))}
-                obj = obj[key]
-                break
-    if not isinstance(obj, dict) or not obj or not all(isinstance(v, torch.Tensor) for v in obj.values()):
-        raise UserError("init file is not a state dict of tensors (nor {'state_dict': ...})")
-    sd = {k[len("module."):] if k.startswith("module.") else k: v for k, v in obj.items()}
-    sd = {k: v for k, v in sd.items() if not k.startswith(("fc.", "heads."))}
-    return sd, meta
-
-
-def load_body_state_dict(module: nn.Module, state_dict: dict[str, torch.Tensor], what: str = "backbone") -> None:
-    """Load ``state_dict`` into ``module`` strictly; a key or shape mismatch is a UserError naming keys."""
-    own = module.state_dict()
-    missing = [k for k in own if k not in state_dict]
-    unexpected = [k for k in state_dict if k not in own]
-    shapes = [f"{k} {tuple(state_dict[k].shape)} vs {tuple(own[k].shape)}"
-              for k in own if k in state_dict and state_dict[k].shape != own[k].shape]
-
-    def few(keys):
-        return ", ".join(keys[:4]) + (f" (+{len(keys) - 4} more)" if len(keys) > 4 else "")
-
-    problems = []
-    if missing:
-        problems.append(f"{len(missing)} missing keys: {few(missing)}")
-    if unexpected:
-        problems.append(f"{len(unexpected)} unexpected keys: {few(unexpected)}")
-    if shapes:
-        problems.append(f"{len(shapes)} shape mismatches (file vs model): {few(shapes)}")
-    if problems:
-        raise UserError(f"{what} weights do not fit the model (check arch/width/norm): " + "; ".join(problems))
-    module.load_state_dict(state_dict, strict=True)
-
-
-def torch_load(path: str | os.PathLike, what: str = "file"):
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{what} {path} does not exist")
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - any unreadable file is the user's
-        raise UserError(f"{what} {path} is not a readable torch file: {str(e).splitlines()[0][:200]}") from None
 
 
 def imagenet_state_dict(arch: str, width: float, init_file: str | None) -> dict[str, torch.Tensor]:

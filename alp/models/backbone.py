@@ -3,7 +3,9 @@
 A torchvision ResNet body (stem + layer1..4, no pooling/fc) behind the paper's 2x2
 average pool of the RGB input. Its ``state_dict`` keys are exactly torchvision's
 ResNet keys (``conv1.weight``, ``layer1.0.bn1.weight``...), so the same file loads into
-``torchvision.models.resnet*`` or into Mask R-CNN's ``backbone.body``.
+Mask R-CNN's ``backbone.body`` and, at width 1.0, into ``torchvision.models.resnet*``.
+At any width, :func:`alp.models.load_backbone` builds the torchvision ``ResNet`` that fits
+a ``repr.pt`` and gives its input transform.
 
 ``width`` scales the channel counts (64 at width 1.0, as torchvision) so the smoke
 and cpu scales can use a thin ResNet with the same code; torchvision's
@@ -26,13 +28,27 @@ ARCHS: dict[str, tuple[type, list[int]]] = {
 }
 
 
-class _ScaledResNet(ResNet):
-    """torchvision's ResNet with the four stage widths multiplied by ``width``."""
+def stage_widths(width: float) -> list[int]:
+    """The four stages' widths (``planes``: 64, 128, 256, 512 at width 1.0), at least 8 each."""
+    return [max(8, int(round(c * width))) for c in (64, 128, 256, 512)]
 
-    def __init__(self, block, layers, width: float = 1.0, norm_layer: Callable | None = None):
+
+def group_norm(channels: int) -> nn.GroupNorm:
+    """``norm=gn``: GroupNorm with groups of 4 channels, at most 32 groups (a function, not a
+    lambda, so that models holding it pickle)."""
+    return nn.GroupNorm(min(32, channels // 4) or 1, channels)
+
+
+class _ScaledResNet(ResNet):
+    """torchvision's ResNet with the four stage widths multiplied by ``width`` (or given as
+    ``widths``, the ``planes`` of layer1..4); no ``avgpool``/``fc``: a body."""
+
+    def __init__(self, block, layers, width: float = 1.0, norm_layer: Callable | None = None,
+                 widths: list[int] | None = None):
         nn.Module.__init__(self)
         self._norm_layer = norm_layer or nn.BatchNorm2d
-        widths = [max(8, int(round(c * width))) for c in (64, 128, 256, 512)]
+        widths = list(widths) if widths is not None else stage_widths(width)
+        self.widths = widths
         self.inplanes = widths[0]
         self.dilation = 1
         self.groups = 1
@@ -70,11 +86,26 @@ def build_resnet_body(arch: str = "resnet18", width: float = 1.0, norm: str = "b
     block, layers = ARCHS[arch]
     norm_layer = None
     if norm == "gn":
-        norm_layer = lambda c: nn.GroupNorm(min(32, c // 4) or 1, c)  # noqa: E731
+        norm_layer = group_norm
     elif norm != "bn":
         raise ValueError(f"unknown norm {norm!r}; valid: bn, gn")
     net = _ScaledResNet(block, layers, width=width, norm_layer=norm_layer)
     return net
+
+
+class ScaledResNet(_ScaledResNet):
+    """A whole torchvision ``ResNet`` (``avgpool`` and ``fc`` too) at any stage widths.
+
+    ``forward``: ``[B, 3, H, W]`` (already transformed: normalised, pooled) -> ``[B, C]``,
+    the globally pooled layer4 features when ``num_classes`` is 0 (``fc`` is an Identity),
+    else logits. The ``state_dict`` keys are torchvision's (``fc.*`` only with classes).
+    """
+
+    def __init__(self, block, layers, widths: list[int], norm_layer: Callable | None = None, num_classes: int = 0):
+        super().__init__(block, layers, norm_layer=norm_layer, widths=widths)
+        self.avgpool = nn.AdaptiveAvgPool2d((1, 1))
+        self.num_features = self.stage_channels[-1]
+        self.fc = nn.Linear(self.num_features, num_classes) if num_classes else nn.Identity()
 
 
 class AvgPool2x2(nn.AvgPool2d):

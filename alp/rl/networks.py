@@ -12,7 +12,7 @@ from pathlib import Path
 import torch.nn as nn
 
 from alp.errors import UserError
-from alp.models.backbone import build_backbone
+from alp.models.backbone import Backbone, build_backbone
 from alp.models.policy import ActorCritic
 from alp.rl.checkpoint import atomic_save
 from alp.protocol import NUM_ACTIONS  # forward, turn left, turn right
@@ -81,9 +81,15 @@ def build_networks(cfg: dict) -> Networks:
 
 
 def export_representation(net: nn.Module, cfg: dict, path: Path, extra: dict | None = None) -> None:
-    """``repr.pt``: torchvision-compatible ``state_dict`` plus arch/width metadata."""
+    """``repr.pt``: torchvision-compatible ``state_dict`` plus arch/width metadata.
+
+    A ResNet backbone also records its stage ``widths`` and the input normalisation
+    (``mean``, ``std``), so that code outside alp can build the model
+    (``alp.models.load_backbone``)."""
     b = cfg["model"]["backbone"]
     blob = {"state_dict": net.export_state_dict(), "arch": b["arch"], "width": b["width"], "norm": b["norm"],
             "input_pool": b["input_pool"], "method": cfg.get("name"), "scale": cfg.get("scale")}
+    if isinstance(net, Backbone):
+        blob.update(widths=list(net.body.widths), mean=list(net.MEAN), std=list(net.STD))
     blob.update(extra or {})
     atomic_save(blob, path)
