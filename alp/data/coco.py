@@ -336,7 +336,7 @@ class CocoWriter:
             rgb: uint8 [H, W, 3].
             depth_m: float [H, W], metres; 0 or non-finite = invalid; kept to the mm, up to 65.535 m.
             instances: integer [H, W]; 0 = background, value ``v > 0`` is object id ``v - 1``.
-            objects: dicts ``{"object_id": int, "category_id": 1..6, "bbox": [x, y, w, h]}``.
+            objects: dicts ``{"object_id": int, "category_id": 1..8, "bbox": [x, y, w, h]}``.
                 The object's mask is ``instances == object_id + 1``; area and bbox are
                 computed from that mask (the given bbox is ignored). Objects whose mask is
                 empty (not visible) get no annotation.

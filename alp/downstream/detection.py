@@ -2,8 +2,8 @@
 
 The backbone body is ``alp.models.backbone.build_resnet_body`` (resnet18/34/50, any
 width), so ``model.backbone.body`` has plain torchvision ResNet keys and an ``alp
-pretrain`` export (``repr.pt``) loads into it strictly. 7 classes: background + the
-protocol's 6 categories (ids 1..6).
+pretrain`` export (``repr.pt``) loads into it strictly. 9 classes: background + the
+protocol's 8 categories (ids 1..8, ``alp.protocol.NUM_CLASSES``).
 """
 from __future__ import annotations
 
