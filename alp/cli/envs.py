@@ -12,7 +12,7 @@ def _collect_eval(args) -> int:
     from alp.config import load_config, save_config
     from alp.data.collect_eval import collect_eval
 
-    from alp.envs.scenes import SPLITS, resolve_scenes
+    from alp.envs.scenes import SPLITS, resolve_scenes, scene_label
 
     if (args.split is None) == (args.scenes is None):
         raise UserError("give exactly one of --split train|test and --scenes LIST (a split name or wad:MAP,...)")
@@ -30,12 +30,12 @@ def _collect_eval(args) -> int:
     # DIR/config.yaml` collects the same set); the resolved map names go in the dataset's info.
     cfg["env"]["scenes"] = scenes if scenes in SPLITS else names
     cfg["images_per_scene"]["test" if split == "test" else "train"] = n
-    info = {"description": f"alp evaluation set, {split} ({len(names)} maps)", "config": cfg, "split": split,
+    info = {"description": f"alp evaluation set, {scene_label(scenes)} ({len(names)} maps)", "config": cfg, "split": split,
             "scenes_used": names, "images_per_scene": n}
     path = collect_eval(cfg["env"], names, n, out, seed=int(cfg["seed"]), resume=args.resume, info=info,
                         min_instances=int(cfg["min_instances"]), max_draws=int(cfg["max_draws"]))
     save_config(cfg, path / "config.yaml")
-    print(f"dataset written: {path} ({n} images per scene)")
+    print(f"dataset written: {path} ({scene_label(scenes)}, {n} images per scene)")
     if args.show:
         for p in _show(path, path / "figures"):
             print(f"picture: {p}")
@@ -71,18 +71,19 @@ def _show_cmd(args) -> int:
 def _show_map(args) -> int:
     import numpy as np
 
-    from alp.envs.scenes import resolve_scenes
+    from alp.envs.scenes import resolve_scenes, scene_label
     from alp.eval.maps import render_scene_maps
     from alp.envs.geometry import load_geometry
 
-    specs = resolve_scenes(args.scenes_pos if args.scenes is None else args.scenes)
+    scenes = args.scenes_pos if args.scenes is None else args.scenes
+    specs = resolve_scenes(scenes)
     poses = {}
     for s in specs:
         geo = load_geometry(s.name)
         rng = np.random.default_rng(args.seed)
         poses[s.name] = np.array([geo.sample_pose(rng) for _ in range(args.samples)])
-    p = render_scene_maps(poses, args.out, title="random reachable starts")
-    print(f"picture: {p}")
+    p = render_scene_maps(poses, args.out, title=f"random reachable starts, {scene_label(scenes)}")
+    print(f"picture: {p} ({scene_label(scenes)})")
     return 0
 
 
@@ -91,12 +92,12 @@ def _scenes_stats(args) -> int:
 
     from alp.envs.scene_stats import cumulative_shares, format_table, scene_stats
     from alp.eval.maps import render_before_after
-    from alp.envs.scenes import SPLITS, resolve_scenes
+    from alp.envs.scenes import resolve_scenes, scene_label
 
     scenes = args.scenes if args.scenes is not None else args.scenes_pos
     names = [s.name for s in resolve_scenes(scenes)]
     rows = [scene_stats(s) for s in names]
-    label = scenes if scenes in SPLITS else "total"
+    label = scene_label(scenes)
     print(format_table(rows, label))
     if args.by_obstacle:
         print("\nshare of labelled things on reachable floor as each obstacle kind is handled in turn:")

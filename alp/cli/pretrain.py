@@ -101,13 +101,13 @@ def run_eval_policy(args) -> int:
     atomic_write_text(out, json.dumps(res, indent=1))
     first = dict(sorted(trajectories.items())[:6])  # a picture of the first six scenes
     png = render_scene_maps(first, run / f"{stem}.png", trajectories=True,
-                            title=f"{res['method']} ({args.checkpoint}) on fixed {args.split} episodes")
+                            title=f"{res['method']} ({args.checkpoint}) on fixed episodes, {res['split']}")
     if occupancy:  # map explorer: its occupancy map beside the true map, first episode of each scene
         from alp.explore.map_explorer import render_occupancy
         for k, (scene, (omap, xy)) in enumerate(sorted(occupancy.items())[:6]):
             render_occupancy(omap, scene, xy, run / f"{stem}_occupancy_{scene.replace(':', '_')}.png",
                              title=f"{res['method']} on {scene}, episode 0")
-    print(f"alp eval-policy: {res['method']} {args.checkpoint} on {len(res['episodes'])} {args.split} episodes: "
+    print(f"alp eval-policy: {res['method']} {args.checkpoint} on {len(res['episodes'])} episodes of {res['split']}: "
           f"mean coverage {res['mean']:.3f} ± {res['sem']:.3f} -> {out}, {png}")
     if "action_shares" in res:
         print(f"  actions (forward / left / right): {' / '.join(f'{v:.2f}' for v in res['action_shares'])}; "

@@ -24,7 +24,7 @@ from alp.data.coco import CocoWriter, stored_info
 from alp.envs.checks import check_env_config
 from alp.envs import make_env
 from alp.envs.geometry import load_geometry
-from alp.envs.scenes import resolve_scenes
+from alp.envs.scenes import resolve_scenes, scene_label
 from alp.errors import UserError
 
 
@@ -57,8 +57,8 @@ def collect_eval(env_cfg: dict, scenes: str | list[str], images_per_scene: int, 
     done = writer.num_written
     env = make_env(env_cfg)
     try:
-        with tqdm(total=total, initial=done, desc=f"collect {Path(out).name}", disable=not progress,
-                  unit="img") as bar:
+        with tqdm(total=total, initial=done, desc=f"collect {Path(out).name} ({scene_label(scenes)})",
+                  disable=not progress, unit="img") as bar:
             k = 0
             for s, spec in enumerate(specs):
                 if k + images_per_scene <= done:

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from collections.abc import Sequence
 from functools import lru_cache
 
 from alp.errors import UserError
@@ -74,3 +75,36 @@ def resolve_scenes(scenes: str | list[str]) -> list[SceneSpec]:
     if not scenes:
         raise UserError(f"empty scene set; valid: {', '.join(SPLITS)} or a list of wad:MAP")
     return [resolve_scene(s) for s in scenes]
+
+
+def scene_list(scenes: str | Sequence[str]) -> list[str]:
+    """The scene names a ``--scenes`` value stands for, unresolved: a split's maps, or the items
+    of a comma-separated string or of a list."""
+    if isinstance(scenes, str):
+        return list(SPLITS[scenes]) if scenes in SPLITS else [s for s in scenes.split(",") if s]
+    return list(scenes)
+
+
+def scene_label(scenes: str | Sequence[str], max_chars: int = 40) -> str:
+    """A short name of a scene set for progress bars, summary lines and picture titles.
+
+    A split's name (``"train"``; also for a list of exactly that split's maps); the list itself
+    when it is at most ``max_chars`` long (``"MAP01,MAP03"``); else its count (``"36 scenes"``).
+    The full list belongs in a result's JSON (e.g. ``scenes``), not on the terminal: a label
+    printed at every refresh of a progress bar must not hold 36 map names.
+    """
+    if isinstance(scenes, str) and scenes in SPLITS:
+        return scenes
+    items = scene_list(scenes)
+
+    def canonical(s: str) -> str:  # "MAP01" and "freedoom2:map01" name the same map
+        wad, _, m = s.rpartition(":")
+        return f"{wad or DEFAULT_WAD}:{m.upper()}"
+
+    for name, maps in SPLITS.items():
+        if [canonical(s) for s in items] == maps:
+            return name
+    text = ",".join(items)
+    if len(text) <= max_chars:
+        return text
+    return f"{len(items)} scene{'s' if len(items) != 1 else ''}"

@@ -80,7 +80,7 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     # imported here, where they are needed: importing this module stays light
     from alp.data.collect_eval import eval_poses
     from alp.envs.doom_env import make_env
-    from alp.envs.scenes import resolve_scenes
+    from alp.envs.scenes import resolve_scenes, scene_label
     from alp.eval.maps import CoverageTracker
     from alp.explore.map_explorer import ExplorerPool
     from alp.rl.sampler import Actor
@@ -106,7 +106,7 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     episodes, trajectories = [], {}
     total = len(specs) * episodes_per_scene
     try:
-        with tqdm(total=total, desc=f"eval-policy {cfg.get('name')} {checkpoint} {split}", unit="ep",
+        with tqdm(total=total, desc=f"eval-policy {cfg.get('name')} {checkpoint} {scene_label(split)}", unit="ep",
                   disable=not progress) as bar, torch.no_grad():
             for s, spec in enumerate(specs):
                 for i, pose in enumerate(eval_poses(spec.name, s, episodes_per_scene, seed)):
@@ -126,7 +126,9 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     finally:
         env.close()
     cov = np.array([e["coverage"] for e in episodes])
-    return {"run": str(run_dir), "method": cfg.get("name"), "checkpoint": checkpoint, "split": split,
+    # "split": a short name (the split's, or "36 scenes"); "scenes": every map, in order.
+    return {"run": str(run_dir), "method": cfg.get("name"), "checkpoint": checkpoint, "split": scene_label(split),
+            "scenes": [s.name for s in specs],
             "seed": seed, "episodes_per_scene": episodes_per_scene, "max_steps": steps,
             "mean": float(cov.mean()), "sem": float(cov.std(ddof=1) / np.sqrt(len(cov))) if len(cov) > 1 else 0.0,
             **action_stats(episodes), "episodes": episodes, "trajectories": trajectories, "occupancy": occupancy}

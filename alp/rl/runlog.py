@@ -13,6 +13,7 @@ import numpy as np
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from alp.envs.scenes import scene_label
 from alp.eval.maps import render_scene_maps
 
 
@@ -33,8 +34,8 @@ class RunLog:
         """A progress bar over updates (``log.progress``), or None."""
         if not (self.enabled and self.cfg["log"]["progress"]):
             return None
-        return tqdm(total=total, initial=initial, desc=f"pretrain {self.cfg.get('name')}", unit="upd",
-                    dynamic_ncols=True)
+        desc = f"pretrain {self.cfg.get('name')} {scene_label(self.cfg['env']['scenes'])}"
+        return tqdm(total=total, initial=initial, desc=desc, unit="upd", dynamic_ncols=True)
 
     @staticmethod
     def advance(bar: tqdm | None, m: dict) -> None:
