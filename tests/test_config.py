@@ -81,3 +81,16 @@ def test_every_shipped_config_resolves_typed_and_round_trips_at_every_scale(tmp_
         save_config(cfg, tmp_path / "config.yaml")
         assert yaml.safe_load((tmp_path / "config.yaml").read_text()) == cfg, scale  # plain YAML
         assert load_config(str(tmp_path / "config.yaml")) == cfg, scale               # and valid as a config
+
+
+def test_paper_scale_renders_the_protocols_256x192_and_the_small_scales_160x120():
+    """shared/protocol.md: RGB at 256x192 at the paper scale (ppo_sf keeps Sample Factory's 160x120)."""
+    from alp.config import CONFIG_DIR
+
+    envs = [p.stem for p in CONFIG_DIR.glob("*.yaml")
+            if "env" in load_config(p.stem, "smoke") and p.stem not in ("_env", "ppo_sf")]
+    assert {"rnd_alp", "rnd", "crl", "crl_alp", "random", "map_explorer", "collect_eval"} <= set(envs)
+    for name in envs:
+        assert load_config(name, "paper")["env"]["resolution"] == "256x192", name
+        assert load_config(name, "cpu")["env"]["resolution"] == "160x120", name
+    assert load_config("ppo_sf", "paper")["env"]["resolution"] == "160x120"

@@ -48,9 +48,9 @@ def test_tables_are_consistent_and_find_the_papers_numbers():
             for r in csv.DictReader(f):
                 paper[(r["table"], r["representation"], r["downstream_data"], r["split"], r["task"])] = \
                     float(r["value"])
-    for t in T.TABLES.values():
+    for t in (t for t in T.TABLES.values() if t.paper):
         for r in t.rows:
-            for split in T.SPLITS:
+            for split in t.splits:
                 for c in t.columns:
                     assert (*r.paper, split, T.COLUMNS[c][2]) in paper, (t.id, r.label, split, c)
     # Known answers: the RND-ALP row the paper repeats, and an appendix number.
@@ -59,13 +59,29 @@ def test_tables_are_consistent_and_find_the_papers_numbers():
     assert paper[("C1", "RND-ALP (CPC)", "RND-ALP (CPC)", "test", "depth")] == 0.308
 
 
+def test_pipeline_check_table_scores_its_own_longer_finetune_on_its_training_data(tmp_path):
+    """CHECK (smoke only): its fine-tune is its own node with the table's overrides, and its
+    evaluation reads that fine-tune's training dataset, not an evaluation set."""
+    from alp.cli.reproduce import _tables
+
+    assert "CHECK" in _tables(None, "smoke") and "CHECK" not in _tables(None, "cpu")
+    assert _tables(["t1"], "smoke") == ["T1"]
+    p = Planner("smoke", 1, tmp_path).plan(["CHECK", "T3"])
+    ft, shared = p.nodes["finetune/detect/scratch@rnd_alp+CHECK/s0"], p.nodes["finetune/detect/scratch@rnd_alp/s0"]
+    assert "train.max_steps=300" in ft.spec["overrides"] and "train.max_steps=300" not in shared.spec["overrides"]
+    assert ft.key != shared.key and ft.spec["data"] == shared.spec["data"]
+    ev = p.nodes["evaluate/detect/scratch@rnd_alp+CHECK/s0/fit"]
+    assert ev.deps == (ft.name,) and ev.spec["data"] == ft.spec["data"] and ev.spec["split"] == "fit"
+    assert p.rows["CHECK"][0]["evaluate"] == {"detect/fit/0": ev.name}
+
+
 def test_plan_statuses_shared_nodes_and_keys(tmp_path):
     p = Planner("smoke", 2, tmp_path).plan(["T1", "T2", "T3"])
     status = {(tid, r["label"]): r["status"] for tid, rows in p.rows.items() for r in rows}
     assert status[("T1", "RND-ALP")] == "ok"
     assert status[("T3", "ImageNet Supervised")].startswith("needs a weights file")
-    if not (Path(T.__file__).parent.parent / "configs" / "simclr.yaml").exists():
-        assert status[("T2", "SimCLR (FrScr)")].startswith("not available")
+    assert status[("T2", "SimCLR (FrScr)")] == "ok"  # learns from rnd_alp's recorded frames
+    assert Planner("smoke", 2, tmp_path).method_status("simclr_imagenet").startswith("needs a weights file")
     # One node per (task, representation, data, seed, split), whichever tables ask for it.
     t1 = next(r for r in p.rows["T1"] if r["label"] == "RND-ALP")["evaluate"]
     t3 = next(r for r in p.rows["T3"] if r["label"] == "RND-ALP")["evaluate"]

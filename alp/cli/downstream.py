@@ -92,6 +92,8 @@ def _cmd_finetune(args) -> int:
 def _cmd_evaluate(args) -> int:
     from alp.downstream.api import check_writable, evaluate_model, resolve_model_path, summary_line, write_json_atomic
 
+    if args.split == "fit" and not args.data:
+        raise UserError("--split fit scores a model on its own training data: pass that dataset as --data DIR")
     data = args.data or DEFAULT_EVAL_DIR.format(split=args.split)
     if not Path(data).exists():
         raise UserError(f"evaluation data {data} does not exist; write it with "
@@ -133,8 +135,10 @@ def add_commands(sub) -> None:
                        description="Evaluate a fine-tuned model on the Train Split or Test Split evaluation set; "
                                    "writes a JSON record (metrics, model, data, config, code version).")
     p.add_argument("model", help="run dir or model .pt file")
-    p.add_argument("--split", choices=["train", "test"], required=True)
-    p.add_argument("--data", help=f"eval dataset dir (default {DEFAULT_EVAL_DIR})")
+    p.add_argument("--split", choices=["train", "test", "fit"], required=True,
+                   help="the Train or Test Split evaluation set, or fit: the model's own training data given as "
+                        "--data (a check that it learned, not a held-out score)")
+    p.add_argument("--data", help=f"eval dataset dir (default {DEFAULT_EVAL_DIR}; required with --split fit)")
     p.add_argument("--out", help="JSON to write (default RUN_DIR/eval_SPLIT.json)")
     p.add_argument("--device", default="auto")
     p.add_argument("--batch-size", type=int)

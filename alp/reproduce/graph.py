@@ -280,11 +280,15 @@ class Planner:
                               {"method": method, "run": str(self.cache / pre.dir / "run"), "split": "test",
                                "episodes_per_scene": episodes, "max_steps": steps, "keep_files": seed == 0}))
 
-    def finetune_node(self, task: str, rep: str, data: str, seed: int) -> Node:
-        name = f"finetune/{task}/{rep}@{data}/s{seed}"
+    def finetune_node(self, task: str, rep: str, data: str, seed: int, table: T.Table | None = None) -> Node:
+        """``table``: a table with fine-tune overrides of its own (``Table.finetune``) gets its own
+        node, named ``...@DATA+TABLE``; the others share one fine-tune per (task, rep, data, seed)."""
+        own = table is not None and bool(table.finetune)
+        name = f"finetune/{task}/{rep}@{data}{'+' + table.id if own else ''}/s{seed}"
         if name in self.nodes:
             return self.nodes[name]
-        overrides = [*self.ov.get("finetune", []), *self.ov.get(task, []), f"train.seed={seed}"]
+        overrides = [*self.ov.get("finetune", []), *self.ov.get(task, []), *(table.finetune if own else ()),
+                     f"train.seed={seed}"]
         cfg = _strip(load_config(task, self.scale, overrides), "data", "init", "init_file")
         dnode = self.pretrain_node(data, seed)
         deps, inputs = [dnode.name], {"data": dnode.key}
@@ -305,16 +309,23 @@ class Planner:
                               {"task": task, "scale": self.scale, "overrides": overrides, "init": init,
                                "data": str(self.cache / dnode.dir / "run" / "dataset")}))
 
-    def evaluate_node(self, task: str, rep: str, data: str, seed: int, split: str) -> Node:
-        ft = self.finetune_node(task, rep, data, seed)
-        ev = self.eval_node(split)
-        name = f"evaluate/{task}/{rep}@{data}/s{seed}/{split}"
+    def evaluate_node(self, task: str, rep: str, data: str, seed: int, split: str,
+                      table: T.Table | None = None) -> Node:
+        """``split`` "fit" scores the fine-tune on its own training data (not held out)."""
+        ft = self.finetune_node(task, rep, data, seed, table)
+        base = ft.name.split("/", 1)[1].rsplit("/", 1)[0]  # TASK/REP@DATA[+TABLE]
+        name = f"evaluate/{base}/s{seed}/{split}"
         pictures = split == "test" and seed == 0  # the report shows seed 0's predictions
-        key = make_key({"kind": "evaluate", "finetune": ft.key, "eval": ev.key, "predictions": pictures,
+        if split == "fit":
+            deps, eval_key, data_dir = (ft.name,), "fit", ft.spec["data"]
+        else:
+            ev = self.eval_node(split)
+            deps, eval_key, data_dir = (ft.name, ev.name), ev.key, str(self.cache / ev.dir / "data")
+        key = make_key({"kind": "evaluate", "finetune": ft.key, "eval": eval_key, "predictions": pictures,
                         "code": code_version("evaluate")})
-        return self._add(Node(name, "evaluate", key, (ft.name, ev.name), self._dir("evaluate", name, key),
+        return self._add(Node(name, "evaluate", key, deps, self._dir("evaluate", name, key),
                               {"task": task, "split": split, "model": str(self.cache / ft.dir / "run"),
-                               "data": str(self.cache / ev.dir / "data"), "predictions": pictures}))
+                               "data": data_dir, "predictions": pictures}))
 
     # ---- tables -----------------------------------------------------------------------
     def plan(self, table_ids: list[str], methods: set[str] | None = None) -> Plan:
@@ -337,8 +348,8 @@ class Planner:
                     used.update(x for x in (r.representation, r.data) if x in T.METHODS)
                     for task in t.tasks:
                         for seed in range(self.seeds):
-                            for split in T.SPLITS:
-                                n = self.evaluate_node(task, r.representation, r.data, seed, split)
+                            for split in t.splits:
+                                n = self.evaluate_node(task, r.representation, r.data, seed, split, t)
                                 entry["evaluate"][f"{task}/{split}/{seed}"] = n.name
                 rows[tid].append(entry)
         mstat = {}

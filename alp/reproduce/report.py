@@ -120,12 +120,12 @@ class Results:
         rel = f"figures/{flat(name)}-{file}"
         return rel if name in self.nodes and (self.dir / rel).is_file() else None
 
-    def values(self, row: dict, column: str) -> dict[str, list[float]]:
+    def values(self, row: dict, column: str, splits: tuple[str, ...] = T.SPLITS) -> dict[str, list[float]]:
         """split -> our values over seeds of one row and column."""
         task, key, _, _ = T.COLUMNS[column]
-        out: dict[str, list[float]] = {s: [] for s in T.SPLITS}
+        out: dict[str, list[float]] = {s: [] for s in splits}
         for s in range(self.plan["seeds"]):
-            for split in T.SPLITS:
+            for split in splits:
                 res = self.nodes.get(row["evaluate"].get(f"{task}/{split}/{s}", ""))
                 v = res["summary"]["metrics"].get(key) if res else None
                 if v is not None:
@@ -168,9 +168,9 @@ def table_section(res: Results, table: T.Table) -> list[str]:
     rows = res.plan["rows"].get(table.id, [])
     seeds = res.plan["seeds"]
     head = ["Method"]
-    for split in T.SPLITS:
+    for split in table.splits:
         for c in table.columns:
-            head += [f"{split.title()} {c}", "paper"]
+            head += [f"{T.SPLIT_LABELS[split]} {c}", "paper"] if table.paper else [f"{T.SPLIT_LABELS[split]} {c}"]
     lines = [f"## {table.id}: {table.title}", ""]
     if table.note:
         lines += [f"*{table.note}*", ""]
@@ -179,16 +179,18 @@ def table_section(res: Results, table: T.Table) -> list[str]:
     for entry in rows:
         row = by_label[entry["label"]]
         cells = [entry["label"]]
-        vals = {c: res.values(entry, c) for c in table.columns}
-        for split in T.SPLITS:
+        vals = {c: res.values(entry, c, table.splits) for c in table.columns}
+        for split in table.splits:
             for c in table.columns:
-                cells += [_cell(vals[c][split], c, seeds), _fmt(_paper_value(res, table, row, split, c), c, paper=True)]
+                cells.append(_cell(vals[c][split], c, seeds))
+                if table.paper:
+                    cells.append(_fmt(_paper_value(res, table, row, split, c), c, paper=True))
         note = "" if entry["status"] == "ok" else entry["status"]
-        if entry["status"] == "ok" and not any(vals[c][s] for c in table.columns for s in T.SPLITS):
+        if entry["status"] == "ok" and not any(vals[c][s] for c in table.columns for s in table.splits):
             note = "not run yet (or failed: see the time section)"
         cells.append(note.replace("|", "/"))
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", *ordering_lines(res, table, rows), ""]
+    lines += ["", *ordering_lines(res, table, rows), ""] if table.comparisons else [""]
     return lines
 
 
@@ -202,11 +204,11 @@ def ordering_lines(res: Results, table: T.Table, rows: list[dict]) -> list[str]:
         if a not in entries or b not in entries:
             continue
         parts = []
-        for split in T.SPLITS:
+        for split in table.splits:
             for c in table.columns:
                 sign = 1 if T.COLUMNS[c][3] else -1
                 pa, pb = (_paper_value(res, table, by_label[x], split, c) for x in (a, b))
-                va, vb = res.values(entries[a], c)[split], res.values(entries[b], c)[split]
+                va, vb = res.values(entries[a], c, table.splits)[split], res.values(entries[b], c, table.splits)[split]
                 ma, sa = mean_std(va)
                 mb, sb = mean_std(vb)
                 if pa is None or pb is None or ma is None or mb is None:
@@ -332,12 +334,34 @@ def timing_section(res: Results) -> list[str]:
     return lines
 
 
+# What each scale's numbers are for, as the report's first lines and ``alp reproduce``'s last ones.
+# ANSWER_SCALE names the scale whose committed report answers the paper's question.
+ANSWER_SCALE = "cpu"
+ANSWER_REPORT = f"docs/results-{ANSWER_SCALE}/report.md"
+
+
+def scale_note(scale: str) -> str:
+    """One paragraph: what a report at ``scale`` can and cannot say, and where the real numbers are."""
+    if scale == "smoke":
+        return ("**The smoke scale is a pipeline check, not a result.** Every node ran (evaluation sets, 512-frame "
+                "pretraining runs, 30-step fine-tunes of tiny models, evaluations), so the code path works end to "
+                "end; detectors this small and this short score near 0 on held-out images, by design. The "
+                "*Pipeline check* table is the exception: a detector fine-tuned longer on one run's few labelled "
+                "images and scored on those same images, which must be well above 0 if Stage 2 learns at all. "
+                f"The numbers that answer the paper's question are the {ANSWER_SCALE} scale's committed report, "
+                f"`{ANSWER_REPORT}` in the source tree.")
+    if scale == ANSWER_SCALE:
+        return (f"The {scale} scale is the one sized to answer the paper's question on 2 CPU cores "
+                "(README, docs/calibration.md).")
+    return f"The scale that answers the paper's question on 2 CPU cores is {ANSWER_SCALE}: `{ANSWER_REPORT}`."
+
+
 def build_report(results: Path) -> tuple[Path, Path]:
     """Write ``report.md`` and ``report.html`` into ``results``; returns their paths."""
     res = Results(results)
     p = res.plan
     done = len(res.nodes)
-    lines = [f"# alp reproduce: scale {p['scale']}, {p['seeds']} seed(s)", "",
+    lines = [f"# alp reproduce: scale {p['scale']}, {p['seeds']} seed(s)", "", scale_note(p["scale"]), "",
              f"Tables {', '.join(p['tables'])}; {done} of {len(p['nodes'])} nodes finished. Ours: mean ± std over "
              "seeds (a count in brackets when fewer seeds finished); paper: the paper's number. AP50 in percent, "
              "depth RMSE in metres (lower is better).", ""]

@@ -24,6 +24,8 @@ COLUMNS = {
 }
 TASK_COLUMNS = {"detect": ("ObjDet", "InstSeg"), "depth": ("DepEst",)}
 SPLITS = ("train", "test")
+# "fit": a fine-tune scored on its own training images, not held out (the smoke pipeline check).
+SPLIT_LABELS = {"train": "Train", "test": "Test", "fit": "Fit"}
 
 
 @dataclass(frozen=True)
@@ -103,6 +105,12 @@ class Table:
     # (better, worse) row labels: what the paper says its numbers show.
     comparisons: tuple[tuple[str, str], ...] = ()
     note: str = ""
+    splits: tuple[str, ...] = SPLITS
+    # Overrides of this table's own fine-tunes (their nodes are named ``...+ID``), and the scales
+    # the table belongs to when no ``--only`` names it (None: every scale).
+    finetune: tuple[str, ...] = ()
+    scales: tuple[str, ...] | None = None
+    paper: bool = True  # False: alp's own table, with no paper column
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -156,6 +164,16 @@ TABLES = {t.id: t for t in (
            Row("CRL-ALP", "crl_alp", "random", ("T7", "CRL-ALP", "Random"))),
           (("RND-ALP", "From Scratch"), ("CRL-ALP", "From Scratch")),
           note="InstSeg numbers from the appendix table (not in results.csv): alp/reproduce/paper_appendix.csv"),
+    # Not the paper's: the smoke scale's evidence that Stage 2 learns at all. A longer fine-tune on
+    # one run's labelled images (each holds an object at smoke: collect.min_instances), scored on
+    # those same images; held-out images need far more data and steps (docs/calibration.md).
+    Table("CHECK", "Pipeline check (not the paper's): Mask R-CNN from scratch, fine-tuned 10x longer on RND-ALP's "
+          "smoke images and scored on those same images", ("detect",),
+          (Row("From Scratch", "scratch", "rnd_alp", ("CHECK", "", "")),),
+          note="the training images are not held out: this checks that the detector can learn, not how well "
+               "it generalises", splits=("fit",), scales=("smoke",), paper=False,
+          finetune=("train.max_steps=300", "train.val_fraction=0", "train.batch_size=4", "train.lr=0.02",
+                    "train.warmup_steps=20", "train.ckpt_every=100")),
     Table("C1", "Appendix: contrastive ALP (CPC / SimCLR loss added) with each exploration method",
           ("detect", "depth"),
           (_own("crl", "C1", "CRL"), _own("crl_alp_simclr", "C1", "CRL-ALP (SimCLR)"), _own("rnd", "C1", "RND"),
