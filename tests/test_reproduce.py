@@ -361,3 +361,30 @@ def test_run_seeds_keeps_those_seeds_and_the_shared_nodes_they_need(tmp_path):
     assert all(set(sub.nodes[n].deps) <= set(sub.nodes) for n in sub.nodes)
     with pytest.raises(UserError, match=r"--run-seeds 2: outside the plan's seeds; valid: 0 to 1"):
         restrict_to_seeds(p, {2})
+
+
+def test_paired_differences_known_answer():
+    from alp.reproduce.report import paired
+
+    r = paired({0: 3.0, 1: 5.0, 2: 4.0}, {0: 1.0, 1: 4.0, 3: 9.0}, sign=1)  # seeds 0 and 1 pair; 2 and 3 do not
+    assert r["seeds"] == [0, 1] and r["diffs"] == [2.0, 1.0]
+    assert r["mean"] == 1.5 and abs(r["std"] - 0.5 ** 0.5) < 1e-12
+    assert paired({0: 3.0}, {0: 1.0}, sign=-1)["diffs"] == [-2.0] and paired({0: 1.0}, {1: 1.0}, 1) is None
+
+
+def test_report_of_the_published_cpu_seeds_pairs_each_comparison_and_draws_it(tmp_path):
+    """--report-only on a copy of the committed docs/results-cpu (3 seeds): every comparison line
+    gives its paired difference over 3 seeds, and each table with comparisons has its figure."""
+    import shutil
+
+    src = Path(__file__).resolve().parents[1] / "docs" / "results-cpu"
+    res = tmp_path / "results"
+    shutil.copytree(src, res)
+    from alp.reproduce.report import build_report
+
+    md, _ = build_report(res)
+    text = md.read_text()
+    assert text.count("paired over 3 seeds") >= 12  # T1 alone has 2 comparisons x 6 columns
+    for tid in ("T1", "T3", "T4"):
+        assert f"(figures/compare-{tid}.png)" in text and (res / "figures" / f"compare-{tid}.png").stat().st_size > 0
+    assert "sized to answer the paper's question" in text.splitlines()[2]

@@ -133,7 +133,38 @@ class Results:
         return out
 
 
+    def by_seed(self, row: dict, column: str, split: str) -> dict[int, float]:
+        """seed -> our value of one row, column and split (seeds that finished only)."""
+        task, key, _, _ = T.COLUMNS[column]
+        out = {}
+        for s in range(self.plan["seeds"]):
+            res = self.nodes.get(row["evaluate"].get(f"{task}/{split}/{s}", ""))
+            v = res["summary"]["metrics"].get(key) if res else None
+            if v is not None:
+                out[s] = float(v)
+        return out
+
+    def interval(self, row: dict, column: str, split: str) -> tuple[float, float] | None:
+        """Seed 0's per-image bootstrap 95 % interval of this cell, where its evaluation recorded one."""
+        task, key, _, _ = T.COLUMNS[column]
+        res = self.nodes.get(row["evaluate"].get(f"{task}/{split}/0", ""))
+        ci = (res or {}).get("summary", {}).get("metrics", {}).get("bootstrap", {}).get(key)
+        return (float(ci[0]), float(ci[1])) if ci else None
+
+
 # ----------------------------------------------------------------------------- numbers
+
+
+def paired(a: dict[int, float], b: dict[int, float], sign: int) -> dict | None:
+    """Paired differences ``sign * (a_s - b_s)`` over the seeds both finished: their mean, std
+    (None for one seed) and the seeds. Seed s of two rows shares its data, fine-tune seed, data
+    order and augmentation draws (only the initial weights differ), so the pair is the unit."""
+    seeds = sorted(set(a) & set(b))
+    if not seeds:
+        return None
+    d = [sign * (a[s] - b[s]) for s in seeds]
+    m, sd = mean_std(d)
+    return {"mean": m, "std": sd, "diffs": d, "seeds": seeds}
 
 
 def mean_std(v: list[float]) -> tuple[float | None, float | None]:
@@ -182,7 +213,9 @@ def table_section(res: Results, table: T.Table) -> list[str]:
         vals = {c: res.values(entry, c, table.splits) for c in table.columns}
         for split in table.splits:
             for c in table.columns:
-                cells.append(_cell(vals[c][split], c, seeds))
+                ci = res.interval(entry, c, split)
+                dec = 3 if c == "DepEst" else 1
+                cells.append(_cell(vals[c][split], c, seeds) + (f" [{ci[0]:.{dec}f}, {ci[1]:.{dec}f}]" if ci else ""))
                 if table.paper:
                     cells.append(_fmt(_paper_value(res, table, row, split, c), c, paper=True))
         note = "" if entry["status"] == "ok" else entry["status"]
@@ -200,6 +233,7 @@ def ordering_lines(res: Results, table: T.Table, rows: list[dict]) -> list[str]:
     entries = {e["label"]: e for e in rows}
     held = total = beyond = ties = 0
     details = []
+    comparisons: list[dict] = []
     for a, b in table.comparisons:
         if a not in entries or b not in entries:
             continue
@@ -218,23 +252,72 @@ def ordering_lines(res: Results, table: T.Table, rows: list[dict]) -> list[str]:
                 ok = (d_ours > 0) == (d_paper > 0) and d_ours != 0
                 held += ok
                 ties += d_ours == 0
-                spread = math.sqrt((sa ** 2 + sb ** 2) / 2) if sa is not None and sb is not None else None
-                if spread and abs(d_ours) > 2 * spread:
+                pr = paired(res.by_seed(entries[a], c, split), res.by_seed(entries[b], c, split), sign)
+                spread = pr["std"] if pr and pr["std"] else None  # the paired differences' spread over seeds
+                if spread and abs(pr["mean"]) > 2 * spread:
                     beyond += 1
-                sp = f", {abs(d_ours) / spread:.1f} seed std" if spread else ""
-                parts.append(f"{split} {c} {d_ours:+.{3 if c == 'DepEst' else 1}f}{sp} "
-                             f"(paper {d_paper:+.{3 if c == 'DepEst' else 1}f})"
+                dec = 3 if c == "DepEst" else 1
+                if pr and len(pr["seeds"]) > 1:
+                    same = sum((x > 0) == (d_paper > 0) and x != 0 for x in pr["diffs"])
+                    sp = (f" ± {pr['std']:.{dec}f} paired over {len(pr['seeds'])} seeds, the paper's sign in "
+                          f"{same}/{len(pr['seeds'])}")
+                else:
+                    sp = ""
+                comparisons.append({"a": a, "b": b, "split": split, "column": c, "ours": d_ours, "paper": d_paper,
+                                    "std": spread, "diffs": pr["diffs"] if pr else []})
+                parts.append(f"{split} {c} {d_ours:+.{dec}f}{sp} "
+                             f"(paper {d_paper:+.{dec}f})"
                              f"{'' if ok else ' =' if d_ours == 0 else ' ✗'}")
         if parts:
             details.append(f"  - {a} vs {b} (+ = {a} better): " + "; ".join(parts))
     if not total:
         return ["**Paper's ordering:** nothing to compare yet (rows missing on this scale)."]
-    spread_note = (f"{beyond} of {total} differences exceed 2 seed std" if res.plan["seeds"] > 1
-                   else "one seed: no spread to judge the margins by")
+    spread_note = (f"{beyond} of {total} mean paired differences exceed 2 std of the paired differences"
+                   if res.plan["seeds"] > 1 else "one seed: no spread to judge the margins by")
     tie_note = f", {ties} tied (=)" if ties else ""
+    fig = comparison_figure(res, table, comparisons)
     return [f"**Paper's ordering:** held in {held} of {total} comparisons (column by column{tie_note}, "
             f"✗ reversed; {spread_note}).",
-            "", *details]
+            "", *details, *(["", f"![{table.id}: our paired differences beside the paper's]({fig})"] if fig else [])]
+
+
+def comparison_figure(res: Results, table: T.Table, comparisons: list[dict]) -> str | None:
+    """``figures/compare-TID.png``: each comparison's mean paired difference (error bar: the std
+    of the paired differences over seeds; dots: each seed) beside the paper's margin, one panel
+    per metric. Returns the path relative to the results dir, or None with nothing to draw."""
+    if not comparisons:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = list(dict.fromkeys(c["column"] for c in comparisons))
+    fig, axes = plt.subplots(1, len(cols), figsize=(4.2 * len(cols), 0.5 + 0.45 * len(comparisons) / len(cols) + 1.2),
+                             squeeze=False)
+    for ax, col in zip(axes[0], cols):
+        cs = [c for c in comparisons if c["column"] == col]
+        ys = range(len(cs))
+        for y, c in zip(ys, cs):
+            ax.errorbar(c["ours"], y, xerr=c["std"] or 0, fmt="o", color="C0", capsize=3,
+                        label="ours (mean ± std of paired diffs)" if y == 0 else None)
+            ax.scatter(c["diffs"], [y] * len(c["diffs"]), s=8, color="C0", alpha=0.4)
+            ax.scatter([c["paper"]], [y], marker="D", color="C3", label="paper" if y == 0 else None)
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_yticks(list(ys), [f"{c['a']} − {c['b']}, {c['split']}" for c in cs], fontsize=7)
+        unit = "m, + = better" if col == "DepEst" else "AP50 points"
+        ax.set(title=col, xlabel=f"difference ({unit})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, loc="best")
+    fig.suptitle(f"{table.id}: the paper's comparisons, ours beside its margins", fontsize=9)
+    fig.tight_layout()
+    rel = f"figures/compare-{table.id}.png"
+    (res.dir / "figures").mkdir(parents=True, exist_ok=True)
+    from alp.fileio import atomic_path
+
+    with atomic_path(res.dir / rel) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+    return rel
 
 
 # ----------------------------------------------------------------------------- other sections
