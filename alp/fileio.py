@@ -53,6 +53,14 @@ def atomic_path(path: str | os.PathLike, *, unique: bool = False, fsync: bool = 
         if fsync:
             _fsync_file(tmp)
         os.replace(tmp, path)
+    except OSError as e:
+        # A write() on a full disk says no file name: name the file being written (the target,
+        # not its temporary name), for the one-line error the CLI prints.
+        if e.filename is None or str(e.filename) == str(tmp):
+            e.filename = str(path)
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
@@ -97,5 +105,25 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike, *, mkdir: bool = True) 
     import torch
 
     with atomic_path(path, mkdir=mkdir) as tmp:
-        torch.save(obj, tmp)
+        try:
+            torch.save(obj, tmp)
+        except RuntimeError as e:
+            raise _torch_write_error(e, tmp, Path(path)) from None
     return Path(path)
+
+
+def _torch_write_error(e: RuntimeError, tmp: Path, path: Path) -> BaseException:
+    """torch.save reports a failed write as a RuntimeError of its zip writer ("unexpected pos",
+    "file write failed"), without errno: an OSError(ENOSPC) naming ``path`` when the disk is
+    (nearly) full, else an OSError(EIO); any other RuntimeError as it was."""
+    import errno
+
+    if "inline_container" not in str(e) and "PytorchStreamWriter" not in str(e):
+        return e
+    try:
+        st = os.statvfs(tmp.parent)
+        full = st.f_bavail * st.f_frsize < (1 << 20)
+    except OSError:
+        full = False
+    code = errno.ENOSPC if full else errno.EIO
+    return OSError(code, os.strerror(code), str(path))

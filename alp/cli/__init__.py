@@ -35,6 +35,11 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# What continues a command that an OSError (a full disk) stopped half way.
+RESUME_HINTS = {"collect-eval": "then rerun with --resume", "pretrain": "then rerun with --resume",
+                "finetune": "then rerun with --resume", "reproduce": "then rerun the same command"}
+
+
 def _one_line(e: BaseException) -> str:
     """The user's part of an error's message, on one line. A DataLoader worker's error comes
     back as "Caught UserError in DataLoader worker process 0." plus the worker's traceback,
@@ -56,8 +61,14 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
-    except (UserError, FileNotFoundError) as e:
+    except UserError as e:
         print(f"alp {args.command}: error: {_one_line(e)}", file=sys.stderr)
+        return 2
+    except OSError as e:  # a full disk, a read-only or missing path: one line, not a traceback
+        from alp.errors import os_error_message
+
+        print(f"alp {args.command}: error: {os_error_message(e, RESUME_HINTS.get(args.command, ''))}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"alp {args.command}: interrupted", file=sys.stderr)

@@ -2,11 +2,15 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import signal
+import sys
+import threading
 import time
 from pathlib import Path
 
-from alp.errors import UserError
+from alp.errors import UserError, check_writable_dir
 from alp.protocol import SCALES
 
 DEFAULT_SEEDS = {"smoke": 1, "cpu": 3, "paper": 3}
@@ -17,11 +21,12 @@ def default_cache() -> Path:
     return Path(os.environ.get("ALP_CACHE") or Path.home() / ".cache" / "alp" / "reproduce")
 
 
-def _tables(only: list[str] | None) -> list[str]:
+def _tables(only: list[str] | None, scale: str) -> list[str]:
+    """The tables ``--only`` names, else every table that belongs to ``scale`` (``Table.scales``)."""
     from alp.reproduce.tables import TABLES
 
     if not only:
-        return list(TABLES)
+        return [tid for tid, t in TABLES.items() if t.scales is None or scale in t.scales]
     out = []
     for t in only:
         tid = t.upper()
@@ -62,10 +67,31 @@ def _run_seeds(arg: str | None) -> set[int] | None:
         raise UserError(f"--run-seeds {arg!r}; valid: a comma list of seed numbers, e.g. 2 or 1,2") from None
 
 
+@contextlib.contextmanager
+def _say_on_sigterm(results: Path):
+    """While the nodes run, SIGTERM prints one line before the launcher ends as SIGTERM ends it
+    (exit 143): its nodes get SIGTERM from their launcher watch (pretraining checkpoints first)."""
+    def on_term(signum, frame):
+        print(f"alp reproduce: stopped by SIGTERM; the running nodes stop too (pretraining saves a checkpoint). "
+              f"Finished nodes are in the cache and in {results}; run the same command again to go on.",
+              file=sys.stderr, flush=True)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    if threading.current_thread() is not threading.main_thread():  # signal handlers: main thread only
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def run_reproduce(args) -> int:
     from alp.reproduce.graph import Planner, parse_overrides, plan_to_json
     from alp.reproduce.launch import run_plan
-    from alp.reproduce.report import build_report, sync_node, sync_results
+    from alp.reproduce.report import build_report, scale_note, sync_node, sync_results
 
     # `--only T1 T3 detect.train.max_steps=20`: argparse gives the overrides to --only.
     args.overrides = [*[t for t in args.only or [] if "=" in t], *args.overrides]
@@ -80,7 +106,7 @@ def run_reproduce(args) -> int:
         raise UserError(f"--seeds {seeds}; valid: 1 or more")
     cache = Path(args.cache) if args.cache else default_cache()
     planner = Planner(args.scale, seeds, cache.resolve(), parse_overrides(args.overrides), _weights(args.weights))
-    plan = planner.plan(_tables(args.only), _methods(args.methods))
+    plan = planner.plan(_tables(args.only, args.scale), _methods(args.methods))
     run_seeds = _run_seeds(args.run_seeds)
     for tid, rows in plan.rows.items():
         for r in rows:
@@ -93,12 +119,17 @@ def run_reproduce(args) -> int:
     else:
         to_run = plan
     if args.dry_run:
-        from alp.reproduce.launch import finished
+        from alp.reproduce.launch import check_cache
 
-        done = finished(to_run, cache.resolve())
+        done, damaged = check_cache(to_run, cache.resolve())
         for name, n in to_run.nodes.items():
-            print(f"  {'cached ' if done[name] else 'to run '} {name}  [{n.key}]")
+            why = f" (to redo: {damaged[name]})" if name in damaged else ""
+            print(f"  {'cached ' if done[name] else 'to run '} {name}  [{n.key}]{why}")
         return 0
+    # Before anything is written: a read-only or full cache or results dir is one line now,
+    # not a traceback after the plan and the paper's CSV were copied.
+    check_writable_dir(cache, "--cache (or $ALP_CACHE)")
+    check_writable_dir(results, "--results")
     t0 = time.time()
     plan_json = plan_to_json(plan)
     # The plan first, then each node's small result as it finishes: an interrupted run's results
@@ -109,8 +140,11 @@ def run_reproduce(args) -> int:
         md, html = build_report(results)
         print(f"alp reproduce: the cache's finished nodes of this plan copied to {results}; report: {md} ({html})")
         return 0
-    summary = run_plan(to_run, cache.resolve(), jobs=args.jobs, launcher=args.launcher, node_start=args.node_start,
-                       on_done=lambda name: sync_node(name, plan_json["nodes"][name], cache.resolve(), results, keep))
+    with _say_on_sigterm(results):
+        summary = run_plan(to_run, cache.resolve(), jobs=args.jobs, launcher=args.launcher,
+                           node_start=args.node_start,
+                           on_done=lambda name: sync_node(name, plan_json["nodes"][name], cache.resolve(), results,
+                                                          keep))
     run = {**summary.to_json(), "jobs": args.jobs, "launcher": args.launcher, "node_start": args.node_start,
            "cache": str(cache.resolve())}
     from alp.reproduce.node import write_json
@@ -120,7 +154,8 @@ def run_reproduce(args) -> int:
     md, html = build_report(results)
     print(f"alp reproduce ({args.scale}, {seeds} seed(s)): {len(summary.executed)} nodes run, "
           f"{len(summary.cached)} from the cache, {len(summary.failed)} failed, {len(summary.skipped)} skipped "
-          f"in {time.time() - t0:.0f} s.\nReport: {md.resolve()}\n        {html.resolve()}")
+          f"in {time.time() - t0:.0f} s.\nReport: {md.resolve()}\n        {html.resolve()}\n"
+          f"{scale_note(args.scale)}")
     return 1 if summary.failed or summary.skipped else 0
 
 

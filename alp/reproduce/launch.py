@@ -37,7 +37,7 @@ from pathlib import Path
 
 from alp.errors import UserError
 from alp.reproduce.graph import Plan
-from alp.reproduce.node import read_result, run_forked, write_json
+from alp.reproduce.node import SERVED, adopt_outputs, read_result, run_forked, served_result, write_json
 
 LAUNCHERS = ("local", "ray")
 NODE_STARTS = ("auto", "forkserver", "fresh")
@@ -48,6 +48,8 @@ PRELOAD = ("alp.reproduce.node", "torch", "torchvision", "alp.cli", "alp.cli.dow
            "alp.downstream.api", "alp.downstream.detection", "alp.downstream.depth", "alp.rl.trainer",
            "alp.rl.evaluate", "alp.rl.bench", "alp.data.collect_eval", "torch.utils.tensorboard", "matplotlib")
 _forkserver_lock = threading.Lock()
+# run_node_process's message for a node that another process finished while this one waited for it.
+SERVED_MSG = "finished meanwhile by another process"
 
 
 @dataclass
@@ -122,24 +124,42 @@ def run_node_process(cache: str, node_dir: str, start: str = "fresh") -> tuple[b
                                  stderr=subprocess.STDOUT, env=env)
     if rc == 0:
         return True, "", time.time() - t0
+    if rc == SERVED:
+        return True, SERVED_MSG, time.time() - t0
     tail = [ln for ln in (d / "log.txt").read_text(errors="replace").splitlines() if ln.strip()][-3:]
     return False, f"exit {rc}: " + " | ".join(tail), time.time() - t0
 
 
+def check_cache(plan: Plan, cache: Path) -> tuple[dict[str, bool], dict[str, str]]:
+    """(which nodes the cache serves, why each finished node that it does not serve fails its
+    check: a file that does not read back, see ``node.check_outputs``). Writes nothing."""
+    done, damaged = {}, {}
+    for name, n in plan.nodes.items():
+        d = cache / n.dir
+        res, bad = served_result(d, n.key) if d.is_dir() else (None, None)
+        done[name] = res is not None
+        if bad:
+            damaged[name] = f"its {bad[0]} {bad[1]}"
+    return done, damaged
+
+
 def finished(plan: Plan, cache: Path) -> dict[str, bool]:
-    """Which nodes the cache holds a result for; writes nothing (``--dry-run``)."""
-    return {name: (cache / n.dir).is_dir() and read_result(cache / n.dir, n.key) is not None
-            for name, n in plan.nodes.items()}
+    """Which nodes the cache serves (finished, and their files read back); writes nothing (``--dry-run``)."""
+    return check_cache(plan, cache)[0]
 
 
 def _prepare(plan: Plan, cache: Path) -> dict[str, bool]:
-    """Write each node's node.json; return which nodes are done already."""
+    """Write each node's node.json; return which nodes are done already (and their files read back)."""
     for n in plan.nodes.values():
         d = cache / n.dir
         d.mkdir(parents=True, exist_ok=True)
         if not (d / "node.json").is_file() or json.loads((d / "node.json").read_text()) != n.to_json():
             write_json(n.to_json(), d / "node.json")
-    return finished(plan, cache)
+    done, _ = check_cache(plan, cache)
+    for name, ok in done.items():
+        if ok:  # one finished before outputs.json existed: record it, now that it read back
+            adopt_outputs(cache / plan.nodes[name].dir, plan.nodes[name].key)
+    return done
 
 
 def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", log=print,
@@ -169,10 +189,22 @@ def run_plan(plan: Plan, cache: Path, jobs: int = 1, launcher: str = "local", lo
     return summary
 
 
-def _report(name: str, ok: bool, msg: str, summary: RunSummary, log, seconds: float, count: str) -> None:
-    if ok:
+def _notes(cache: Path, node) -> list[str]:
+    """What the node's run said about itself (``result["notes"]``: it started over, and why)."""
+    res = read_result(cache / node.dir, node.key) or {}
+    return [str(x) for x in res.get("notes", [])]
+
+
+def _report(name: str, ok: bool, msg: str, summary: RunSummary, log, seconds: float, count: str,
+            notes: list[str] = ()) -> None:
+    if ok and msg == SERVED_MSG:  # not run by this process: counted as served from the cache
+        summary.cached.append(name)
+        log(f"  [{count}] {name}: {SERVED_MSG}")
+        if summary.on_done is not None:
+            summary.on_done(name)
+    elif ok:
         summary.executed.append(name)
-        log(f"  [{count}] done {name} ({seconds:.0f} s)")
+        log(f"  [{count}] done {name} ({seconds:.0f} s)" + "".join(f"; {n}" for n in notes))
         if summary.on_done is not None:
             summary.on_done(name)
     else:
@@ -217,6 +249,7 @@ def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summar
     priority = lambda n: (node_seed(n), order[n])  # noqa: E731
     bad: set[str] = set()  # failed or skipped
     total = sum(not v for v in done.values())
+    finished_count = 0
     ready: list[str] = []
     running: dict[cf.Future, str] = {}
     with cf.ThreadPoolExecutor(max_workers=jobs) as pool:
@@ -245,8 +278,9 @@ def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summar
                 ok, msg, seconds = fut.result()
                 if not ok:
                     bad.add(name)
-                count = f"{len(summary.executed) + len(summary.failed) + 1}/{total}"
-                _report(name, ok, msg, summary, log, seconds, count)
+                finished_count += 1
+                _report(name, ok, msg, summary, log, seconds, f"{finished_count}/{total}",
+                        _notes(cache, plan.nodes[name]) if ok else [])
                 ts.done(name)
 
 
@@ -286,12 +320,14 @@ def _submit_and_wait(ray, plan: Plan, cache: Path, done: dict[str, bool], summar
     names = {ref: n for n, ref in refs.items()}
     pending = list(refs.values())
     total = len(pending)
+    finished_count = 0
     while pending:
         ready, pending = ray.wait(pending, num_returns=1)
         name = names[ready[0]]
         ok, msg, seconds = ray.get(ready[0])
+        finished_count += 1
         if msg == "skipped":
             summary.skipped.append(name)
             continue
-        count = f"{len(summary.executed) + len(summary.failed) + len(summary.skipped) + 1}/{total}"
-        _report(name, ok, msg, summary, log, seconds, count)
+        count = f"{finished_count}/{total}"
+        _report(name, ok, msg, summary, log, seconds, count, _notes(cache, plan.nodes[name]) if ok else [])

@@ -7,10 +7,21 @@ with ``result.json`` is done. Otherwise it is run again: commands that checkpoin
 (``alp pretrain --resume``, ``alp finetune --resume``, ``alp collect-eval --resume``); partial
 outputs without a checkpoint are removed first. A file lock on the directory keeps two
 processes (an old run still stopping, a new one) from working in it at once.
+
+The cache checks what it serves. At finish, ``outputs.json`` records the size, modification
+time and SHA-256 of every file the node made; a finished node is served only while each file
+has its size and, if its time changed, its hash (:func:`check_outputs`: a ``stat`` per file in
+the usual case). A node that fails the check, or an unfinished one whose checkpoint or model
+file cannot be read (a zip CRC check of torch files: :func:`unreadable`), is started over; the
+damaged files are kept aside in ``damaged-TIME/`` under the node's directory, and one line
+(``result["notes"]``, printed by the launcher) says so. Nodes finished before outputs.json
+existed get the same read-back check of their torch and JSON files instead, once: their
+outputs.json is written then.
 """
 from __future__ import annotations
 
 import datetime as _dt
+import hashlib
 import json
 import os
 import platform
@@ -18,9 +29,19 @@ import shutil
 import socket
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 RESULT = "result.json"
+OUTPUTS = "outputs.json"
+# Files of a node dir that are not its outputs: the launcher's and the node's own bookkeeping.
+BOOKKEEPING = frozenset({"node.json", RESULT, OUTPUTS, "log.txt", ".lock"})
+DAMAGED = "damaged-"  # prefix of the folders that keep damaged files aside
+# The folder each kind's command writes into (removed when the node starts over); the other
+# kinds write single files into the node dir, which a rerun replaces.
+WORK_DIRS = {"eval": "data", "pretrain": "run", "finetune": "run"}
+# Exit status of a node process that found its node finished by another process meanwhile.
+SERVED = 3
 
 
 def machine() -> dict:
@@ -50,6 +71,153 @@ def write_json(obj, path: Path) -> None:
     atomic_write_json(path, obj, indent=1, sort_keys=True, default=str)
 
 
+# ----------------------------------------------------------------------------- what a node serves
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def output_files(d: Path) -> list[str]:
+    """Every file the node in ``d`` made, relative to ``d`` (sorted): bookkeeping, damaged files
+    kept aside and leftover ``.tmp`` files are not outputs."""
+    out = []
+    for p in d.rglob("*"):
+        rel = p.relative_to(d)
+        if rel.parts[0] in BOOKKEEPING or rel.parts[0].startswith(DAMAGED) or p.name.endswith(".tmp"):
+            continue
+        if p.is_file() and not p.is_symlink():
+            out.append(rel.as_posix())
+    return sorted(out)
+
+
+def record_outputs(d: Path) -> dict:
+    """Write ``d/outputs.json``: size, mtime and SHA-256 of each output file; returns
+    ``{"files": n, "bytes": total}`` for the result record."""
+    files = {}
+    for rel in output_files(d):
+        st = (d / rel).stat()
+        files[rel] = {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "sha256": _sha256(d / rel)}
+    write_json({"format": 1, "files": files}, d / OUTPUTS)
+    return {"files": len(files), "bytes": sum(f["size"] for f in files.values())}
+
+
+def unreadable(path: Path) -> str | None:
+    """Why ``path`` cannot be read back, or None. Torch files (zip archives since torch 1.6) are
+    checked by their CRCs, JSON files parsed; other files only need to exist."""
+    try:
+        if path.suffix == ".pt":
+            if not zipfile.is_zipfile(path):
+                return "is not a whole torch file (truncated or overwritten)"
+            with zipfile.ZipFile(path) as z:
+                bad = z.testzip()
+            return f"is damaged (its part {bad} fails its CRC)" if bad else None
+        if path.suffix == ".json":
+            json.loads(path.read_text())
+        elif not path.is_file():
+            return "is missing"
+    except FileNotFoundError:
+        return "is missing"
+    except (OSError, ValueError, zipfile.BadZipFile) as e:
+        return f"cannot be read ({type(e).__name__}: {str(e)[:100]})"
+    return None
+
+
+def check_outputs(d: Path) -> tuple[str | None, str | None]:
+    """(file, what is wrong with it), or (None, None) when the node's outputs read back.
+
+    Against ``outputs.json``: each file exists with its recorded size, and a file whose
+    mtime changed still has its hash. Without ``outputs.json`` (a node finished by an older
+    alp): :func:`unreadable` on every output file."""
+    manifest = d / OUTPUTS
+    if not manifest.is_file():
+        for rel in output_files(d):
+            why = unreadable(d / rel)
+            if why:
+                return rel, why
+        return None, None
+    try:
+        files = json.loads(manifest.read_text())["files"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return OUTPUTS, "cannot be read"
+    for rel, rec in files.items():
+        try:
+            st = (d / rel).stat()
+        except FileNotFoundError:
+            return rel, "is missing"
+        except OSError as e:
+            return rel, f"cannot be read ({e.strerror})"
+        if st.st_size != rec["size"]:
+            return rel, f"is {st.st_size} bytes, {rec['size']} when the node finished"
+        if st.st_mtime_ns != rec["mtime_ns"]:
+            try:
+                same = _sha256(d / rel) == rec["sha256"]
+            except OSError as e:
+                return rel, f"cannot be read ({e.strerror})"
+            if not same:
+                return rel, "changed since the node finished (its SHA-256 differs)"
+    return None, None
+
+
+def served_result(d: Path, key: str) -> tuple[dict | None, tuple[str, str] | None]:
+    """(result, None) if the node in ``d`` finished with ``key`` and its outputs read back;
+    (None, (file, what is wrong)) if it finished but fails the check; (None, None) if it has
+    not finished."""
+    res = read_result(d, key)
+    if res is None:
+        return None, None
+    rel, why = check_outputs(d)
+    return (res, None) if rel is None else (None, (rel, why))
+
+
+def adopt_outputs(d: Path, key: str) -> None:
+    """A node finished by an alp without outputs.json, checked by :func:`check_outputs`: record
+    its outputs now (under its lock, skipped if a node process holds it), so later runs only stat."""
+    from filelock import FileLock, Timeout
+
+    if (d / OUTPUTS).is_file():
+        return
+    try:
+        with FileLock(str(d / ".lock"), timeout=0):
+            if read_result(d, key) is not None and not (d / OUTPUTS).is_file():
+                record_outputs(d)
+    except (Timeout, OSError):
+        pass  # busy or read-only: checked the same way next time
+
+
+def set_aside(d: Path, rels: list[str]) -> Path:
+    """Move the files ``rels`` (relative to ``d``) into a new ``d/damaged-TIME/``, keeping their
+    paths; returns that folder."""
+    stamp = _dt.datetime.now().strftime("%Y%m%dT%H%M%S")
+    dest = d / f"{DAMAGED}{stamp}"
+    n = 1
+    while dest.exists():
+        n += 1
+        dest = d / f"{DAMAGED}{stamp}-{n}"
+    for rel in rels:
+        src = d / rel
+        if src.exists():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(src, dest / rel)
+    dest.mkdir(parents=True, exist_ok=True)
+    return dest
+
+
+def start_over(d: Path, kind: str, damaged: list[str], why: str) -> str:
+    """Keep ``damaged`` files (and the node's result, if any) aside, remove the rest of the
+    node's work folder, and return the line that says so."""
+    keep = [r for r in (*damaged, RESULT, OUTPUTS) if (d / r).exists()]
+    dest = set_aside(d, list(dict.fromkeys(keep)))
+    work = WORK_DIRS.get(kind)
+    if work and (d / work).exists():
+        shutil.rmtree(d / work)
+    return f"started over: {why} (kept in {dest})"
+
+
 def read_result(node_dir: Path, key: str) -> dict | None:
     """The node's result if it finished with this key, else None."""
     p = node_dir / RESULT
@@ -71,21 +239,34 @@ def _alp(argv: list[str]) -> None:
         raise SystemExit(f"alp {argv[0]} failed (exit {rc})")
 
 
-def _fresh_or_resume(run: Path, checkpoint: Path, done: Path) -> list[str] | None:
-    """None: already finished; ["--resume"]: continue; []: start (partial outputs removed)."""
-    if done.exists():
-        return None
+def _fresh_or_resume(d: Path, kind: str, run: Path, checkpoint: Path, notes: list[str],
+                     also: tuple[Path, ...] = ()) -> list[str]:
+    """["--resume"]: continue from ``checkpoint``; []: start (partial outputs removed). A
+    checkpoint, or a file of ``also`` (a model the command wrote), that does not read back is
+    kept aside and the node starts over (a line in ``notes``)."""
     if checkpoint.exists():
+        for f in (checkpoint, *also):
+            why = unreadable(f) if f.exists() else None
+            if why:
+                rel = f.relative_to(d).as_posix()
+                notes.append(start_over(d, kind, [rel], f"{rel} {why}"))
+                return []
         return ["--resume"]
     if run.exists():
         shutil.rmtree(run)
     return []
 
 
-def _run_eval(d: Path, s: dict) -> dict:
+def _dataset_complete(data: Path) -> bool:
+    try:
+        return bool(json.loads((data / "status.json").read_text()).get("complete"))
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
+def _run_eval(d: Path, s: dict, notes: list[str]) -> dict:
     data = d / "data"
-    status = data / "status.json"
-    if not (status.is_file() and json.loads(status.read_text()).get("complete")):
+    if not _dataset_complete(data):
         _alp(["collect-eval", "--split", s["split"], "--scale", s["scale"], "--out", str(data),
               *(["--resume"] if data.exists() else []), *s["overrides"]])
     return _dataset_summary(data)
@@ -105,13 +286,19 @@ def _dataset_summary(data: Path) -> dict:
             "images_with_objects": with_obj, "objects_per_category": per_cat}
 
 
-def _run_pretrain(d: Path, s: dict) -> dict:
+def _run_pretrain(d: Path, s: dict, notes: list[str]) -> dict:
     from alp.rl.bench import coverage_summary, plot_learning
 
     run = d / "run"
-    # A method without a representation (a map explorer) finishes with its dataset's status.
-    done = run / "repr.pt" if s.get("representation", True) else run / "dataset" / "status.json"
-    flag = _fresh_or_resume(run, run / "checkpoint.pt", done)
+    ckpt, rep = run / "checkpoint.pt", run / "repr.pt"
+    # Finished: its repr.pt (a method without a representation, a map explorer: its dataset's
+    # status) and a complete dataset, both written after the last checkpoint (Pretrainer.finish).
+    done = (rep.exists() if s.get("representation", True) else (run / "dataset" / "status.json").exists()) \
+        and (not (run / "dataset").exists() or _dataset_complete(run / "dataset"))
+    # A finished run's checkpoint serves eval-policy and its repr.pt fine-tunes: both must read back.
+    flag = _fresh_or_resume(d, "pretrain", run, ckpt, notes, (rep,))
+    if done and flag == ["--resume"]:
+        flag = None
     if flag is not None:
         _alp(["pretrain", "--config", s["config"], "--scale", s["scale"], "--out", str(run), *flag, *s["overrides"]])
     out = {"method": s["method"], "training_coverage": coverage_summary(run) or None}
@@ -132,7 +319,7 @@ def _run_pretrain(d: Path, s: dict) -> dict:
     return out
 
 
-def _run_policy(d: Path, s: dict) -> dict:
+def _run_policy(d: Path, s: dict, notes: list[str]) -> dict:
     run = Path(s["run"])
     stem = f"eval_policy_{s['split']}_final"
     argv = ["eval-policy", str(run), "--split", s["split"], "--episodes-per-scene", str(s["episodes_per_scene"])]
@@ -146,16 +333,17 @@ def _run_policy(d: Path, s: dict) -> dict:
             "split": s["split"], "files": ["policy.png"]}
 
 
-def _run_finetune(d: Path, s: dict) -> dict:
+def _run_finetune(d: Path, s: dict, notes: list[str]) -> dict:
     run = d / "run"
-    flag = _fresh_or_resume(run, run / "checkpoints" / "last.pt", run / "model.pt")
-    if flag is not None:
-        _alp(["finetune", s["task"], "--data", s["data"], "--init", s["init"], "--out", str(run), "--scale",
-              s["scale"], "--no-progress", *flag, *s["overrides"]])
+    # model.pt is written at every better validation, mid-run too, so it does not mean finished:
+    # with a checkpoint the run is resumed (a finished one's resume trains nothing).
+    flag = _fresh_or_resume(d, "finetune", run, run / "checkpoints" / "last.pt", notes, (run / "model.pt",))
+    _alp(["finetune", s["task"], "--data", s["data"], "--init", s["init"], "--out", str(run), "--scale",
+          s["scale"], "--no-progress", *flag, *s["overrides"]])
     return {"task": s["task"]}
 
 
-def _run_evaluate(d: Path, s: dict) -> dict:
+def _run_evaluate(d: Path, s: dict, notes: list[str]) -> dict:
     _alp(["evaluate", s["model"], "--split", s["split"], "--data", s["data"], "--out", str(d / "eval.json"),
           "--no-progress"])
     rec = json.loads((d / "eval.json").read_text())
@@ -181,20 +369,27 @@ def _cpu_seconds() -> float:
                                                  resource.getrusage(resource.RUSAGE_CHILDREN)))
 
 
-def run_node(cache: Path, node_dir: str) -> dict:
-    """Run (or finish) the node in ``cache/node_dir``; returns its result record."""
+def run_node(cache: Path, node_dir: str) -> tuple[dict, bool]:
+    """Run (or finish) the node in ``cache/node_dir``; returns (its result record, whether this
+    call ran it: False when it was finished, and read back, already)."""
     from filelock import FileLock  # a torch dependency: always installed
 
     d = Path(cache) / node_dir
     node = json.loads((d / "node.json").read_text())
     with FileLock(str(d / ".lock")):
-        done = read_result(d, node["key"])
+        done, damaged = served_result(d, node["key"])
         if done is not None:
-            return done
+            return done, False
+        notes = []
+        if damaged:  # a finished node whose files do not read back: redone from the start
+            rel, why = damaged
+            notes.append(start_over(d, node["kind"], [rel], f"its {rel} {why}"))
+            print(f"node {node['name']}: {notes[-1]}", flush=True)
         started = _dt.datetime.now(_dt.timezone.utc)
         t0, c0 = time.time(), _cpu_seconds()
-        summary = RUNNERS[node["kind"]](d, node["spec"])
+        summary = RUNNERS[node["kind"]](d, node["spec"], notes)
         files = summary.pop("files", [])
+        outputs = record_outputs(d)
         # Pictures of seed 0 only go to the results dir (the report shows those); the rest stay in the cache.
         res = {"name": node["name"], "kind": node["kind"], "key": node["key"], "summary": summary,
                "files": files if node["spec"].get("keep_files", True) else [], "seconds": round(time.time() - t0, 1),
@@ -202,9 +397,12 @@ def run_node(cache: Path, node_dir: str) -> dict:
                # on an idle machine of the same kind, whatever else shared the cores meanwhile.
                "cpu_seconds": round(_cpu_seconds() - c0, 1),
                "started": started.isoformat(timespec="seconds"),
-               "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "machine": machine()}
+               "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "machine": machine(),
+               "outputs": outputs}
+        if notes:
+            res["notes"] = notes
         write_json(res, d / RESULT)
-        return res
+        return res, True
 
 
 def _stop_with_parent() -> None:
@@ -299,7 +497,10 @@ def main(argv: list[str] | None = None) -> int:
     if len(argv) != 2:
         print("usage: python -m alp.reproduce.node CACHE NODE_DIR", file=sys.stderr)
         return 2
-    res = run_node(Path(argv[0]), argv[1])
+    res, ran = run_node(Path(argv[0]), argv[1])
+    if not ran:
+        print(f"node {res['name']}: finished by another process meanwhile", flush=True)
+        return SERVED
     print(f"node {res['name']} done ({res['seconds']} s)", flush=True)
     return 0
 
