@@ -13,7 +13,8 @@ import alp
 # that keeps results identical (seeded smoke runs give the same losses and tensors) keeps
 # the number, so finished grid nodes stay valid across sessions while the code is reshaped.
 # The source hash of the packages a node runs is still recorded with its result.
-RESULT_VERSIONS = {"eval": 1, "pretrain": 1, "policy": 1, "finetune": 1, "evaluate": 1}
+# evaluate 2: detection records carry per-image bootstrap 95 % intervals of AP50.
+RESULT_VERSIONS = {"eval": 1, "pretrain": 1, "policy": 1, "finetune": 1, "evaluate": 2}
 
 
 def code_version() -> dict:

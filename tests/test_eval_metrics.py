@@ -161,3 +161,59 @@ def test_evaluation_leaves_the_detections_as_given(backend):
     first = {t: coco_ap50(gt, dets, t, backend) for t in ("bbox", "segm")}
     assert dets == before and 0 < first["bbox"]["ap50"] < 100
     assert {t: coco_ap50(gt, dets, t, backend) for t in ("segm", "bbox")} == first
+
+
+def _synthetic_eval(n_images: int, seed: int):
+    """Ground truth and scored detections for ``n_images`` 100x100 images (a unit test of the
+    metric's arithmetic: boxes near, off or missing the truth, two categories)."""
+    from alp.eval.coco_eval import coco_from_images, detections_to_coco
+
+    rng = np.random.default_rng(seed)
+    cats = [{"id": 1, "name": "a"}, {"id": 2, "name": "b"}]
+    recs, dets = [], []
+    for i in range(1, n_images + 1):
+        k = int(rng.integers(1, 4))
+        xy = rng.uniform(0, 60, (k, 2))
+        boxes = np.concatenate([xy, xy + rng.uniform(10, 40, (k, 2))], 1)
+        labels = rng.integers(1, 3, k)
+        recs.append({"id": i, "height": 100, "width": 100, "boxes": boxes, "labels": labels})
+        jitter = rng.normal(0, 4, boxes.shape) * (rng.random((k, 1)) < 0.7)  # 30 % exact, the rest moved
+        keep = rng.random(k) < 0.8
+        extra = np.concatenate([xy[:1] + 30, xy[:1] + 45], 1)
+        dets += detections_to_coco(i, np.concatenate([(boxes + jitter)[keep], extra]),
+                                   rng.random(int(keep.sum()) + 1), np.concatenate([labels[keep], [1]]))
+    return coco_from_images(recs, cats), dets
+
+
+def test_bootstrap_reweighting_with_unit_weights_gives_pycocotools_ap50():
+    """Known answer: the bootstrap's reweighted AP with every image once is accumulate()'s AP50,
+    per category, to float precision; and the 95 % interval brackets the point estimate."""
+    import contextlib, io
+
+    from pycocotools.cocoeval import COCOeval
+
+    from alp.eval.coco_eval import _ap50_tables, _ap_weighted, coco_ap50
+
+    gt, dets = _synthetic_eval(60, 0)
+    res = coco_ap50(gt, dets, "bbox", bootstrap=300)
+    ev = COCOeval(gt, gt.loadRes([dict(d) for d in dets]), "bbox")
+    with contextlib.redirect_stdout(io.StringIO()):
+        ev.evaluate()
+    tables = _ap50_tables(ev)
+    w = np.ones(60)
+    ours = [100 * _ap_weighted(*t, w, np.asarray(ev.params.recThrs)) for t in tables]
+    assert np.allclose(ours, [res["per_category"]["a"], res["per_category"]["b"]], atol=1e-9)
+    lo, hi = res["ap50_ci95"]
+    assert lo < res["ap50"] < hi and hi - lo > 1.0
+
+
+def test_bootstrap_interval_narrows_with_four_times_the_images():
+    """The same kind of data, 4x the images: the interval's width about halves (1/sqrt(n))."""
+    from alp.eval.coco_eval import coco_ap50
+
+    widths = []
+    for n in (50, 200):
+        gt, dets = _synthetic_eval(n, 1)
+        lo, hi = coco_ap50(gt, dets, "bbox", bootstrap=400)["ap50_ci95"]
+        widths.append(hi - lo)
+    assert 0.3 < widths[1] / widths[0] < 0.75, widths

@@ -185,8 +185,10 @@ def predict(model: MaskRCNN, images: list[torch.Tensor], device: torch.device) -
 
 @torch.inference_mode()
 def evaluate_detection(model: MaskRCNN, dataset: Dataset, device: torch.device, *, batch_size: int = 4,
-                       workers: int = 0, backend: str = "pycocotools", progress: bool = False) -> dict:
-    """Box and mask AP50 of ``model`` on every image of ``dataset``.
+                       workers: int = 0, backend: str = "pycocotools", progress: bool = False,
+                       bootstrap: int = 1000) -> dict:
+    """Box and mask AP50 of ``model`` on every image of ``dataset``, with per-image bootstrap
+    95 % intervals over ``bootstrap`` resamples (0: none).
 
     Ground truth is the dataset's own COCO file (``.coco``) where it has one, else its targets.
     Raises if the number of images evaluated differs from ``len(dataset)``.
@@ -216,8 +218,8 @@ def evaluate_detection(model: MaskRCNN, dataset: Dataset, device: torch.device, 
     if gt is None:
         gt = coco_from_images(records, COCO_CATEGORIES)
     infer_s = time.perf_counter() - t0
-    box = coco_ap50(gt, dets, "bbox", backend, image_ids=ids)
-    segm = coco_ap50(gt, dets, "segm", backend, image_ids=ids)
+    box = coco_ap50(gt, dets, "bbox", backend, image_ids=ids, bootstrap=bootstrap)
+    segm = coco_ap50(gt, dets, "segm", backend, image_ids=ids, bootstrap=bootstrap)
     absent = absent_categories(box)
     if absent:
         warnings.warn(f"no ground-truth instances of {', '.join(absent)} in the evaluated images: "
@@ -233,6 +235,8 @@ def evaluate_detection(model: MaskRCNN, dataset: Dataset, device: torch.device, 
         "seconds": seconds, "inference_seconds": infer_s,
         "seconds_per_1000_images": 1000 * seconds / len(ids),
         "backend": backend,
+        # per-image bootstrap 95 % intervals (pycocotools back end; docs/stage2.md)
+        "bootstrap": {"box_ap50": box.get("ap50_ci95"), "mask_ap50": segm.get("ap50_ci95"), "resamples": bootstrap},
     }
 
 

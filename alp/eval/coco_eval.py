@@ -119,12 +119,14 @@ def _evaluator(backend: str, gt: COCO, detections: list[dict], iou_type: str):
 
 
 def coco_ap50(gt: COCO, detections: list[dict], iou_type: str = "bbox", backend: str = "pycocotools",
-              image_ids: Iterable[int] | None = None) -> dict:
+              image_ids: Iterable[int] | None = None, bootstrap: int = 0, seed: int = 0) -> dict:
     """COCO evaluation of ``detections`` against ``gt`` at IoU 0.5.
 
     Returns ``{"ap50": float | None, "ap": float | None (IoU .50:.95),
     "per_category": {name: float | None}, "n_images": int, "n_detections": int}``, AP in percent.
-    ``image_ids`` restricts the evaluation (default: every image of ``gt``).
+    ``image_ids`` restricts the evaluation (default: every image of ``gt``). ``bootstrap`` > 0
+    adds ``"ap50_ci95"``: the 2.5 and 97.5 percentiles of AP50 over that many resamples of the
+    images with replacement (:func:`bootstrap_ap50`; pycocotools back end only).
     """
     if iou_type not in IOU_TYPES:
         raise UserError(f"unknown iou_type {iou_type!r}; valid: {', '.join(IOU_TYPES)}")
@@ -165,13 +167,93 @@ def coco_ap50(gt: COCO, detections: list[dict], iou_type: str = "bbox", backend:
         if pa.size:
             per_cat_all.append(float(pa.mean()))
     present = [v for v in per_cat.values() if v is not None]
-    return {
+    out = {
         "ap50": float(np.mean(present)) if present else None,
         "ap": float(100 * np.mean(per_cat_all)) if per_cat_all else None,
         "per_category": per_cat,
         "n_images": len(ids),
         "n_detections": len(detections),
     }
+    if bootstrap and backend == "pycocotools":
+        out["ap50_ci95"] = bootstrap_ap50(ev, t50, bootstrap, seed)
+    return out
+
+
+def _ap50_tables(ev) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Per category present: (score-sorted detections' image index, true positive, false
+    positive, ground truths per image), from an evaluated pycocotools ``COCOeval``'s
+    ``evalImgs`` at IoU 0.5, area "all", the last maxDets, exactly as its ``accumulate``
+    orders them (each image's top detections, concatenated in image order, stable-sorted)."""
+    p = ev.params
+    t50 = int(np.argmin(np.abs(np.asarray(p.iouThrs) - 0.5)))
+    a = list(p.areaRngLbl).index("all")
+    n_img, n_area, max_det = len(p.imgIds), len(p.areaRng), p.maxDets[-1]
+    tables = []
+    for k in range(len(p.catIds)):
+        imgs, scores, tp, fp = [], [], [], []
+        gts = np.zeros(n_img, np.int64)
+        for i in range(n_img):
+            e = ev.evalImgs[k * n_area * n_img + a * n_img + i]
+            if e is None:
+                continue
+            gts[i] = int(np.count_nonzero(np.asarray(e["gtIgnore"]) == 0))
+            d = np.asarray(e["dtScores"])[:max_det]
+            m = np.asarray(e["dtMatches"])[t50, :max_det]
+            ig = np.asarray(e["dtIgnore"])[t50, :max_det].astype(bool)
+            imgs.append(np.full(len(d), i))
+            scores.append(d)
+            tp.append((m > 0) & ~ig)
+            fp.append((m == 0) & ~ig)
+        if gts.sum() == 0:
+            continue  # absent category: no AP, as in coco_ap50
+        sc = np.concatenate(scores) if scores else np.zeros(0)
+        order = np.argsort(-sc, kind="mergesort")
+        cat = (lambda xs, dt: np.concatenate(xs)[order] if xs else np.zeros(0, dt))
+        tables.append((cat(imgs, np.int64), cat(tp, bool), cat(fp, bool), gts))
+    return tables
+
+
+def _ap_weighted(img: np.ndarray, tp: np.ndarray, fp: np.ndarray, gts: np.ndarray, w: np.ndarray,
+                 rec_thrs: np.ndarray) -> float | None:
+    """COCO's 101-point interpolated AP of one category when image i counts ``w[i]`` times
+    (a bootstrap resample); with every weight 1 it is ``COCOeval.accumulate``'s number."""
+    npig = float(gts @ w)
+    if npig == 0:
+        return None
+    dw = w[img]
+    keep = dw > 0
+    tps, fps = np.cumsum((tp * dw)[keep]), np.cumsum((fp * dw)[keep])
+    if tps.size == 0:
+        return 0.0
+    rc = tps / npig
+    pr = tps / np.maximum(tps + fps, np.spacing(1))
+    pr = np.maximum.accumulate(pr[::-1])[::-1]  # precision made monotonic, as COCO does
+    idx = np.searchsorted(rc, rec_thrs, side="left")
+    q = np.where(idx < len(pr), pr[np.minimum(idx, len(pr) - 1)], 0.0)
+    return float(q.mean())
+
+
+def bootstrap_ap50(ev, t50: int | None = None, n: int = 1000, seed: int = 0) -> list[float] | None:
+    """Per-image bootstrap 95 % interval ``[lo, hi]`` (percent) of mean AP50 over the categories
+    present, from an evaluated pycocotools ``COCOeval``. pycocotools has no resampling, so this
+    reweights its own per-image match tables (``evalImgs``) instead of re-running the matching:
+    a resample draws the images with replacement, and each image's detections and ground truths
+    count as often as it was drawn (tested: weights of 1 give ``accumulate``'s AP50 exactly).
+    """
+    tables = _ap50_tables(ev)
+    if not tables:
+        return None
+    rec_thrs = np.asarray(ev.params.recThrs)
+    n_img = len(ev.params.imgIds)
+    rng = np.random.default_rng(seed)
+    vals = []
+    for _ in range(n):
+        w = np.bincount(rng.integers(0, n_img, n_img), minlength=n_img).astype(np.float64)
+        aps = [a for a in (_ap_weighted(*t, w, rec_thrs) for t in tables) if a is not None]
+        if aps:
+            vals.append(100 * float(np.mean(aps)))
+    lo, hi = np.percentile(vals, [2.5, 97.5])
+    return [float(lo), float(hi)]
 
 
 def absent_categories(result: dict) -> list[str]:
