@@ -77,6 +77,21 @@ def test_nothing_imports_the_cli_package():
     assert not bad, f"library modules import alp.cli: {bad}"
 
 
+# Modules that name a higher package's code, loaded by importlib on first use (so the scan
+# above does not see it): alp.envs.wrappers names alp.rl.wrappers' reward wrappers for
+# gymnasium clients. The rule holds at run time because no alp module imports them.
+LAZY_NAMES = {"alp.envs.wrappers": "alp.rl.wrappers"}
+
+
+def test_lazily_named_modules_are_imported_by_no_alp_module():
+    bad = [f"{name} imports {i}" for name, _, imps in _modules() for i in imps
+           if any(i == m or i.startswith(m + ".") for m in LAZY_NAMES)]
+    assert not bad, bad
+    for module, home in LAZY_NAMES.items():
+        src = (ALP.parent / (module.replace(".", "/") + ".py")).read_text()
+        assert f'"{home}"' in src, f"{module} no longer names {home}: update LAZY_NAMES"
+
+
 def test_every_package_is_in_the_rule():
     packages = {_package(name) for name, _, _ in _modules()} - {None}
     assert packages <= set(ALLOWED), f"packages missing from ALLOWED (and docs/architecture.md): {packages - set(ALLOWED)}"

@@ -11,7 +11,11 @@ picks up items or crosses trigger lines, and a scene looks the same all episode.
 ``warp`` takes whole map units, so the rendered position is the pose rounded to the
 nearest unit (at most 0.71 units, about 2 cm, from ``info["pose"]``).
 
-Observation: ``{"rgb": uint8 [H, W, 3]}`` only. ``info`` holds what is for labels and
+Observation: ``{"rgb": uint8 [H, W, 3]}`` only; with ``obs="rgb"`` the bare array, a
+``Box(0, 255, (H, W, 3), uint8)``, for clients that take image boxes (Stable-Baselines3's
+``CnnPolicy``). Reward: always 0.0: the simulator gives none. The exploration rewards are
+gymnasium wrappers (``alp.envs.wrappers``: RND and CRL novelty, new floor cells), built
+on the trainer's own reward code; alp's trainer computes them itself. ``info`` holds what is for labels and
 metrics and never for the policy: ``pose`` (x, y map units; heading degrees, 0 = +x,
 counter-clockwise), ``scene``, ``episode_id``, ``step``, ``blocked``; and with
 ``labels`` on (decoded on first access, see ``StepInfo``): ``depth`` float32 [H, W] metres (0 = invalid), ``instances`` int32
@@ -97,14 +101,18 @@ class DoomEnv(gym.Env):
     """One ViZDoom instance; each episode draws a scene and a random reachable pose."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 35}  # Doom runs 35 tics a second
+    OBS = ("dict", "rgb")  # observation: {"rgb": frame} (alp's own code) | the frame itself
 
     def __init__(self, scenes: str | list[str] = "train", resolution: str = "160x120", labels: bool = True,
                  max_steps: int = EPISODE_STEPS, forward_units: float = FORWARD_UNITS,
                  turn_degrees: float = TURN_DEGREES,
                  min_box_side: float = MIN_BOX_SIDE, min_fill: float = MIN_FILL, obs_size: str | None = None,
-                 seed: int | None = None, render_mode: str | None = None):
+                 obs: str = "dict", seed: int | None = None, render_mode: str | None = None):
         from alp.errors import UserError
 
+        if obs not in self.OBS:
+            raise UserError(f"obs {obs!r}; valid: {', '.join(self.OBS)}")
+        self.obs = obs
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise UserError(f"render_mode {render_mode!r}; valid: {', '.join(self.metadata['render_modes'])} or None")
         self.render_mode = render_mode
@@ -128,7 +136,8 @@ class DoomEnv(gym.Env):
             if self.labels:
                 raise UserError(f"env.obs_size {obs_size!r} needs env.labels=false (labels stay at the render size)")
             self.obs_size = (w, h)
-        self.observation_space = gym.spaces.Dict({"rgb": gym.spaces.Box(0, 255, (h, w, 3), np.uint8)})
+        rgb_space = gym.spaces.Box(0, 255, (h, w, 3), np.uint8)
+        self.observation_space = rgb_space if obs == "rgb" else gym.spaces.Dict({"rgb": rgb_space})
         self.action_space = gym.spaces.Discrete(3)
         self._game: vzd.DoomGame | None = None
         self._map: str | None = None
@@ -242,7 +251,7 @@ class DoomEnv(gym.Env):
                     "blocked": blocked, "died": True}
             if self.labels:
                 info.update({k: self._last_labels[k] for k in StepInfo.LAZY})
-            return {"rgb": self._last_rgb}, 0.0, False, True, info
+            return self._wrap(self._last_rgb), 0.0, False, True, info
         obs, info = self._observe(blocked, st)
         truncated = self._step >= self.max_steps
         return obs, 0.0, False, truncated, info
@@ -265,7 +274,10 @@ class DoomEnv(gym.Env):
 
             info = StepInfo(info, decode)
             self._last_labels = info
-        return {"rgb": rgb}, info
+        return self._wrap(rgb), info
+
+    def _wrap(self, rgb: np.ndarray):
+        return rgb if self.obs == "rgb" else {"rgb": rgb}
 
     def render(self):
         """The last RGB observation, uint8 [H, W, 3] (render_mode "rgb_array"); None before reset()."""

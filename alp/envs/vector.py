@@ -10,7 +10,10 @@ observation of the next episode for an env whose episode just ended, with its la
 pose in ``info["final_pose"]``. ``infos`` is a dict of arrays over envs: ``pose``
 [N, 3], ``scene``, ``episode_id``, ``step``, ``blocked``, ``objects`` (object array of
 lists), ``episode_end``, ``worker_restarted``; with labels: ``depth`` [N, H, W] metres
-and ``instances`` [N, H, W].
+and ``instances`` [N, H, W]. Observations are ``{"rgb": [N, H, W, 3]}``, or the bare
+``[N, H, W, 3]`` array with ``obs="rgb"`` in the env config. Rewards are 0 (see ``DoomEnv``).
+``gymnasium.make_vec("alp/Doom-v0", num_envs=N, vectorization_mode="vector_entry_point")``
+builds this class (``alp.envs.vector_entry_point``).
 """
 from __future__ import annotations
 
@@ -157,13 +160,16 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         self.single_observation_space = probe.observation_space
         self.single_action_space = probe.action_space
         self.labels = probe.labels
+        # obs="rgb": the batch of frames itself instead of {"rgb": frames}; the workers always
+        # hand the parent a frame (shared memory), so only the parent's wrapping differs.
+        self.obs = probe.obs
         probe.close()
         self.num_envs = int(num_envs)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.spaces.MultiDiscrete([3] * self.num_envs)
-        self.env_cfg, self.seed, self.timeout = dict(env_cfg), int(seed), timeout
+        self.env_cfg, self.seed, self.timeout = {**env_cfg, "obs": "dict"}, int(seed), timeout
         self._ctx = mp.get_context(context)
-        h, w, _ = self.single_observation_space["rgb"].shape
+        h, w, _ = (probe.observation_space if self.obs == "rgb" else probe.observation_space["rgb"]).shape
         self._shapes = {"rgb": (self.num_envs, h, w, 3)}
         if self.labels:
             self._shapes.update(depth=(self.num_envs, h, w), instances=(self.num_envs, h, w))
@@ -313,7 +319,10 @@ class DoomVectorEnv(gym.vector.VectorEnv):
                 raise RuntimeError(f"worker {i} failed:\n{info}")
             results.append({} if status == "ok" else self._restart(i))
         self._generation += 1
-        return {"rgb": self._bufs["rgb"].copy()}, self._gather(results)
+        return self._wrap(self._bufs["rgb"].copy()), self._gather(results)
+
+    def _wrap(self, rgb: np.ndarray):
+        return rgb if self.obs == "rgb" else {"rgb": rgb}
 
     def step(self, actions):
         self.step_send(actions)
@@ -344,7 +353,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         rewards = np.zeros(len(results), dtype=np.float32)  # the simulator gives none; rewards are intrinsic
         terminated = self._res[idx, 11] > 0
         truncated = self._res[idx, 12] > 0
-        return {"rgb": self._bufs["rgb"][idx].copy()}, rewards, terminated, truncated, infos
+        return self._wrap(self._bufs["rgb"][idx].copy()), rewards, terminated, truncated, infos
 
     def _kill_engines(self, i: int) -> None:
         import os

@@ -41,8 +41,13 @@ class CoverageTracker:
         return self.coverage
 
     @property
+    def cells(self) -> int:
+        """Free reachable floor cells visited so far (``coverage`` is this over ``total``)."""
+        return int((self.visited & self.geo.free).sum())
+
+    @property
     def coverage(self) -> float:
-        return float((self.visited & self.geo.free).sum()) / max(self.total, 1)
+        return float(self.cells) / max(self.total, 1)
 
 
 def draw_map(ax, geo: MapGeometry, show_free: bool = True, show_objects: bool = True) -> None:

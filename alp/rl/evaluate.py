@@ -78,12 +78,8 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     """Run the fixed episodes; returns ``{"mean", "episodes": [{scene, index, coverage}], ...}``
     and keeps the paths for pictures under ``"trajectories"``."""
     # imported here, where they are needed: importing this module stays light
-    from alp.data.collect_eval import eval_poses
-    from alp.envs.doom_env import make_env
-    from alp.envs.scenes import resolve_scenes, scene_label
-    from alp.eval.maps import CoverageTracker
+    from alp.envs.scenes import scene_label
     from alp.explore.map_explorer import ExplorerPool
-    from alp.rl.sampler import Actor
 
     run_dir = Path(run_dir)
     if checkpoint not in CHECKPOINTS:
@@ -97,41 +93,104 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     explorers = None
     if cfg["method"]["policy"] == "map":  # the occupancy-map explorer has no checkpointed weights
         explorers = ExplorerPool(1, cfg.get("explorer"))
-    specs = resolve_scenes(split)
     steps = int(max_steps or cfg["env"]["max_steps"])
-    env = make_env({**cfg["env"], "scenes": split, "labels": explorers is not None, "max_steps": steps})
     occupancy = {}  # map explorer: its map of each scene's first episode, for a picture
-    torch.manual_seed(seed)  # the learned policy's action sampling
-    actor = Actor(ac, np.random.default_rng(seed), explorers)  # the rng draws the random policy's actions
+
+    def on_episode(scene: str, index: int, path: np.ndarray) -> None:
+        if explorers is not None and index == 0:
+            occupancy[scene] = (explorers.explorers[0].map, path[:, :2])
+
+    out = evaluate_actor(ac, cfg["env"], split, episodes_per_scene, seed, steps, explorers, progress,
+                         f"eval-policy {cfg.get('name')} {checkpoint} {scene_label(split)}", on_episode)
+    return {"run": str(run_dir), "method": cfg.get("name"), "checkpoint": checkpoint, **out, "occupancy": occupancy}
+
+
+def fixed_episodes(split: str | list[str], episodes_per_scene: int, seed: int) -> list[tuple[str, int, dict]]:
+    """eval-policy's fixed episodes as ``(scene, index, reset options)``: episode i of the s-th
+    scene of ``split`` starts at ``eval_poses(scene, s, n, seed)[i]`` with engine seed i, so
+    ``env.reset(options=options)`` gives every policy, of any library, the same episodes."""
+    from alp.data.collect_eval import eval_poses
+    from alp.envs.scenes import resolve_scenes
+
+    return [(spec.name, i, {"scene": spec.name, "pose": pose, "engine_seed": i})
+            for s, spec in enumerate(resolve_scenes(split))
+            for i, pose in enumerate(eval_poses(spec.name, s, episodes_per_scene, seed))]
+
+
+def episode_record(scene: str, index: int, path: np.ndarray, actions: np.ndarray) -> dict:
+    """One episode's entry: its coverage (``CoverageTracker`` over the path of poses ``[L, 3]``,
+    start included), steps, action counts and repeats (``actions`` ``[L - 1]`` int)."""
+    from alp.eval.maps import CoverageTracker
+
+    tracker = CoverageTracker(scene)
+    for p in path:
+        tracker.update(p)
+    actions = np.asarray(actions, dtype=np.int64)
+    return {"scene": scene, "index": index, "start": [float(v) for v in path[0]], "coverage": tracker.coverage,
+            "steps": len(path) - 1, "actions": np.bincount(actions, minlength=NUM_ACTIONS).tolist(),
+            "repeats": int((actions[1:] == actions[:-1]).sum())}
+
+
+def evaluate_episodes(env, play, split: str | list[str] = "train", episodes_per_scene: int = 2, seed: int = 12345,
+                      progress: bool = True, desc: str = "eval-policy", on_episode=None) -> dict:
+    """The fixed episodes (``fixed_episodes``) in ``env`` (a ``DoomEnv``), each acted by
+    ``play(obs, info) -> (path [L, 3], actions [L - 1])`` from the episode's first frame;
+    ``on_episode(scene, index, path)`` is called after each. Returns the summary
+    (``mean``, ``sem``, action stats), the ``episodes`` and their ``trajectories``."""
+    from alp.envs.scenes import resolve_scenes, scene_label
+
     episodes, trajectories = [], {}
-    total = len(specs) * episodes_per_scene
-    try:
-        with tqdm(total=total, desc=f"eval-policy {cfg.get('name')} {checkpoint} {scene_label(split)}", unit="ep",
-                  disable=not progress) as bar, torch.no_grad():
-            for s, spec in enumerate(specs):
-                for i, pose in enumerate(eval_poses(spec.name, s, episodes_per_scene, seed)):
-                    obs, info = env.reset(options={"scene": spec.name, "pose": pose, "engine_seed": i})
-                    path, actions = run_episode(env, actor, obs, info, steps)
-                    if explorers is not None and i == 0:
-                        occupancy[spec.name] = (explorers.explorers[0].map, path[:, :2])
-                    tracker = CoverageTracker(spec.name)
-                    for p in path:
-                        tracker.update(p)
-                    episodes.append({"scene": spec.name, "index": i, "start": [float(v) for v in path[0]],
-                                     "coverage": tracker.coverage, "steps": len(path) - 1,
-                                     "actions": np.bincount(actions, minlength=NUM_ACTIONS).tolist(),
-                                     "repeats": int((actions[1:] == actions[:-1]).sum())})
-                    trajectories.setdefault(spec.name, []).append(path)
-                    bar.update(1)
-    finally:
-        env.close()
+    todo = fixed_episodes(split, episodes_per_scene, seed)
+    with tqdm(total=len(todo), desc=desc, unit="ep", disable=not progress) as bar, torch.no_grad():
+        for scene, i, options in todo:
+            obs, info = env.reset(options=options)
+            path, actions = play(obs, info)
+            if on_episode is not None:
+                on_episode(scene, i, path)
+            episodes.append(episode_record(scene, i, path, actions))
+            trajectories.setdefault(scene, []).append(path)
+            bar.update(1)
     cov = np.array([e["coverage"] for e in episodes])
     # "split": a short name (the split's, or "36 scenes"); "scenes": every map, in order.
-    return {"run": str(run_dir), "method": cfg.get("name"), "checkpoint": checkpoint, "split": scene_label(split),
-            "scenes": [s.name for s in specs],
-            "seed": seed, "episodes_per_scene": episodes_per_scene, "max_steps": steps,
+    return {"split": scene_label(split), "scenes": [s.name for s in resolve_scenes(split)],
+            "seed": seed, "episodes_per_scene": episodes_per_scene,
+            "max_steps": env.unwrapped.max_steps,
             "mean": float(cov.mean()), "sem": float(cov.std(ddof=1) / np.sqrt(len(cov))) if len(cov) > 1 else 0.0,
-            **action_stats(episodes), "episodes": episodes, "trajectories": trajectories, "occupancy": occupancy}
+            **action_stats(episodes), "episodes": episodes, "trajectories": trajectories}
+
+
+def evaluate_actor(actor_critic, env_cfg: dict | None = None, split: str | list[str] = "train",
+                   episodes_per_scene: int = 2, seed: int = 12345, max_steps: int = 512, explorers=None,
+                   progress: bool = True, desc: str = "eval-policy", on_episode=None) -> dict:
+    """``evaluate_episodes`` acted by the trainer's ``Actor``: ``actor_critic`` (None with no
+    ``explorers``: the uniform random policy of ``method.policy=random``), its action
+    sampling seeded by ``seed`` (torch for a learned policy, numpy for the random one)."""
+    from alp.envs.doom_env import make_env
+    from alp.rl.sampler import Actor
+
+    env = make_env({**(env_cfg or {}), "scenes": split, "labels": explorers is not None, "max_steps": max_steps})
+    torch.manual_seed(seed)  # the learned policy's action sampling
+    actor = Actor(actor_critic, np.random.default_rng(seed), explorers)  # the rng draws the random policy's actions
+    try:
+        return evaluate_episodes(env, lambda obs, info: run_episode(env, actor, obs, info, max_steps), split,
+                                 episodes_per_scene, seed, progress, desc, on_episode)
+    finally:
+        env.close()
+
+
+def play_callable(env, act):
+    """A ``play`` for ``evaluate_episodes`` from ``act(obs) -> action`` (any library's policy:
+    ``obs`` is what ``env`` returns), acting until the episode ends."""
+    def play(obs, info) -> tuple[np.ndarray, np.ndarray]:
+        path, actions = [info["pose"]], []
+        while True:
+            a = int(act(obs))
+            obs, _, term, trunc, info = env.step(a)
+            path.append(info["pose"])
+            actions.append(a)
+            if term or trunc:
+                return np.stack(path), np.asarray(actions, dtype=np.int64)
+    return play
 
 
 def action_stats(episodes: list[dict], one_action: float = 0.8) -> dict:

@@ -108,6 +108,11 @@ class RewardNormalizer:
                 self.discounted = self.discounted * self.gamma + r
                 rets.append(self.discounted.clone())
             self.rms.update(torch.stack(rets))
+        return self.scale(rewards)
+
+    def scale(self, rewards: torch.Tensor) -> torch.Tensor:
+        """``rewards`` divided by the running std as it stands, without updating it (the reward
+        wrappers, ``alp.rl.wrappers``, scale each step's reward between two updates)."""
         return (rewards / (self.rms.var ** 0.5 + 1e-8)).to(rewards.dtype)
 
     def state_dict(self) -> dict:
