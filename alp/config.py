@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import copy
 import os
+import re
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -105,6 +106,10 @@ def merge(base: dict, update: dict, path: str = "", strict: bool = True) -> dict
     return out
 
 
+_DECIMAL_INT = re.compile(r"[-+]?(0|[1-9][0-9_]*)")
+_LEADING_ZEROS = re.compile(r"[-+]?0[0-9_]+")
+
+
 def parse_overrides(items: Iterable[str]) -> dict:
     """``["a.b=3", "c=[1,2]"]`` -> ``{"a": {"b": 3}, "c": [1, 2]}`` (values parsed as YAML)."""
     out: dict = {}
@@ -116,6 +121,10 @@ def parse_overrides(items: Iterable[str]) -> dict:
             val = yaml.safe_load(raw) if raw != "" else ""
         except yaml.YAMLError:
             val = raw
+        if isinstance(val, int) and not isinstance(val, bool) and not _DECIMAL_INT.fullmatch(raw.strip()):
+            # YAML 1.1 reads 0x0 as hex (0), 017 as octal (15), 1:30 as base 60 (90): keep what
+            # was typed (env.resolution=0x0 is then refused as "0x0", not as 0), decimals as such.
+            val = int(raw.strip().replace("_", ""), 10) if _LEADING_ZEROS.fullmatch(raw.strip()) else raw
         if isinstance(val, str):
             # YAML 1.1 reads "1e-4" as a string; users mean a number.
             try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from alp.cli.args import add_scale_args, add_scenes_arg
+from alp.cli.args import add_scale_args, add_scenes_arg, check_scenes_override
 from alp.errors import UserError
 
 
@@ -18,6 +18,7 @@ def _collect_eval(args) -> int:
         raise UserError("give exactly one of --split train|test and --scenes LIST (a split name or wad:MAP,...)")
     scenes = args.scenes if args.scenes is not None else args.split
     split = scenes if scenes in SPLITS else "scenes"
+    check_scenes_override(args.overrides, scenes, f"--split {args.split}" if args.split else f"--scenes {scenes}")
     cfg = load_config(args.config, args.scale, args.overrides)
     # The scenes actually collected, resolved: the saved config must say what was used.
     names = [s.name for s in resolve_scenes(scenes)]

@@ -36,6 +36,10 @@ def run_pretrain(args) -> int:
     from alp.config import load_config
     from alp.rl.trainer import pretrain
 
+    if args.scenes is not None:
+        from alp.cli.args import check_scenes_override
+
+        check_scenes_override(args.overrides, args.scenes, f"--scenes {args.scenes}")
     overrides = list(args.overrides) + ([f"env.scenes={args.scenes}"] if args.scenes is not None else [])
     cfg = load_config(args.config, args.scale, overrides)
     out = Path(args.out) if args.out else Path("runs") / "pretrain" / f"{cfg['name']}-{args.scale}"

@@ -128,7 +128,8 @@ def run_reproduce(args) -> int:
         return 0
     # Before anything is written: a read-only or full cache or results dir is one line now,
     # not a traceback after the plan and the paper's CSV were copied.
-    check_writable_dir(cache, "--cache (or $ALP_CACHE)")
+    if not args.publish_only:  # which only reads the cache
+        check_writable_dir(cache, "--cache (or $ALP_CACHE)")
     check_writable_dir(results, "--results")
     t0 = time.time()
     plan_json = plan_to_json(plan)

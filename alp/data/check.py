@@ -12,7 +12,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from alp.data.coco import CocoDataset, decode_segmentation, mask_bbox
+from alp.data.coco import CocoDataset, box_problem, decode_segmentation, mask_problems
 from alp.errors import UserError
 
 
@@ -44,19 +44,17 @@ def check_dataset(root: str | os.PathLike, progress: bool = True) -> dict:
 
 def _check_annotation(ann: dict, h: int, w: int) -> list[str]:
     where = f"annotation id {ann['id']} (image id {ann['image_id']})"
+    out = []
+    why = box_problem(ann, h, w)
+    if why:
+        out.append(f"{where}: {why}")
     try:
         mask = decode_segmentation(ann["segmentation"], h, w)
     except Exception as e:  # pycocotools raises TypeError/ValueError/... for a malformed RLE
-        return [f"{where}: segmentation does not decode ({type(e).__name__}: {e})"]
+        return out + [f"{where}: segmentation does not decode ({type(e).__name__}: {e})"]
     if mask.shape != (h, w):
-        return [f"{where}: mask is {mask.shape[1]}x{mask.shape[0]}, image is {w}x{h}"]
-    box = mask_bbox(mask)
-    if box is None:
-        return [f"{where}: mask is empty"]
-    out = []
-    given = [round(float(v), 3) for v in ann["bbox"]]
-    if given != [float(v) for v in box]:
-        out.append(f"{where}: bbox {given} does not fit its mask (whose box is {box})")
-    if "area" in ann and int(round(float(ann["area"]))) != int(mask.sum()):
-        out.append(f"{where}: area {ann['area']} but the mask has {int(mask.sum())} pixels")
+        return out + [f"{where}: mask is {mask.shape[1]}x{mask.shape[0]}, image is {w}x{h}"]
+    for why in mask_problems(ann, mask):
+        if not (out and why.startswith("bbox")):  # one line for one bad box
+            out.append(f"{where}: {why}")
     return out

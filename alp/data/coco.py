@@ -46,7 +46,7 @@ VALID_CATEGORY_IDS = frozenset(CATEGORY_NAMES)
 
 __all__ = [
     "CocoWriter", "CocoDataset", "load_dataset", "collate_fn", "encode_mask", "decode_segmentation",
-    "mask_bbox", "depth_to_mm", "mm_to_depth", "FORMAT",
+    "mask_bbox", "box_problem", "mask_problems", "depth_to_mm", "mm_to_depth", "FORMAT",
 ]
 
 
@@ -136,6 +136,40 @@ def mask_bbox(mask: np.ndarray) -> list[int] | None:
     y0, y1 = int(rows[0]), int(rows[-1])
     x0, x1 = int(cols[0]), int(cols[-1])
     return [x0, y0, x1 - x0 + 1, y1 - y0 + 1]
+
+
+def box_problem(ann: dict, height: int, width: int) -> str | None:
+    """What is wrong with an annotation's ``bbox`` on its own, or None: cheap (no mask is
+    decoded), for a whole dataset at the start of a fine-tune. A box must be four finite
+    numbers ``[x, y, w, h]`` with ``w, h > 0``, inside the ``width x height`` image."""
+    box = ann.get("bbox")
+    try:
+        x, y, w, h = (float(v) for v in box)
+    except (TypeError, ValueError):
+        return f"bbox {box!r} is not four numbers [x, y, width, height]"
+    if not all(np.isfinite([x, y, w, h])):
+        return f"bbox {box} is not finite"
+    if w <= 0 or h <= 0:
+        return f"bbox {box} has a non-positive {'width' if w <= 0 else 'height'}"
+    eps = 1e-3
+    if x < -eps or y < -eps or x + w > width + eps or y + h > height + eps:
+        return f"bbox {box} reaches outside the {width}x{height} image"
+    return None
+
+
+def mask_problems(ann: dict, mask: np.ndarray) -> list[str]:
+    """What is wrong between an annotation and its decoded ``mask`` [H, W]: the mask is empty,
+    its box is not the ``bbox``, its pixel count is not the ``area``."""
+    box = mask_bbox(mask)
+    if box is None:
+        return ["mask is empty"]
+    out = []
+    given = [round(float(v), 3) for v in ann["bbox"]]
+    if given != [float(v) for v in box]:
+        out.append(f"bbox {given} does not fit its mask (whose box is {box})")
+    if "area" in ann and int(round(float(ann["area"]))) != int(mask.sum()):
+        out.append(f"area {ann['area']} but the mask has {int(mask.sum())} pixels")
+    return out
 
 
 def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
@@ -645,6 +679,20 @@ class CocoDataset(torch.utils.data.Dataset):
         """Raw COCO annotation dicts of an index."""
         return self._anns[self._ids[index]]
 
+    def _where(self, img: dict, ann: dict) -> str:
+        return f"image {self.root / img['file_name']} (image id {img['id']}), annotation id {ann['id']}"
+
+    def check_boxes(self) -> None:
+        """Raise a one-line UserError at the first annotation whose box is wrong on its own
+        (:func:`box_problem`: cheap, no image read); ``alp check`` lists every problem. The
+        checks that need the mask run as each image is read (``__getitem__``)."""
+        for i in self._ids:
+            img = self._images[i]
+            for ann in self._anns[i]:
+                why = box_problem(ann, int(img["height"]), int(img["width"]))
+                if why:
+                    raise UserError(f"{self._where(img, ann)}: {why}; `alp check {self.root}` lists every problem")
+
     def subset(self, indices: Iterable[int]) -> torch.utils.data.Subset:
         return torch.utils.data.Subset(self, list(indices))
 
@@ -702,6 +750,9 @@ class CocoDataset(torch.utils.data.Dataset):
             if m.shape != (h, w):
                 raise UserError(f"{self.root / ANNOTATIONS}: annotation id {a['id']} mask is {list(m.shape)}, "
                                 f"image is {[h, w]}")
+            why = box_problem(a, h, w) or next(iter(mask_problems(a, m)), None)  # `alp check`'s checks
+            if why:
+                raise UserError(f"{self._where(img, a)}: {why}; `alp check {self.root}` lists every problem")
             masks[j] = m
             x, y, bw, bh = (float(v) for v in a["bbox"])
             boxes[j] = (x, y, x + bw, y + bh)

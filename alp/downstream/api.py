@@ -34,18 +34,45 @@ def open_dataset(path, task: str):
 
 
 def finetune(task: str, cfg: dict, run_dir, *, resume: bool = False, progress: bool = True, dataset=None) -> dict:
-    """Train ``task`` with ``cfg`` into ``run_dir`` (config saved first); returns :func:`engine.fit`'s summary."""
+    """Train ``task`` with ``cfg`` into ``run_dir`` (config saved first); returns :func:`engine.fit`'s summary.
+
+    The data's boxes are checked first (``CocoDataset.check_boxes``; the rest of ``alp check``'s
+    checks run as each image is read). A fresh run that fails before its first checkpoint (an
+    init file that does not fit, a bad image) removes what it wrote in ``run_dir``, so the
+    corrected command starts cleanly."""
+    from alp.data.coco import CocoDataset
     from alp.downstream.depth import finetune_depth
     from alp.downstream.detection import finetune_detection
 
-    from alp.downstream.engine import set_threads
+    from alp.downstream.engine import base_dataset, set_threads
 
     set_threads(cfg.get("torch_threads", 0))
     run_dir = Path(run_dir)
     dataset = dataset if dataset is not None else open_dataset(cfg["data"], task)
-    save_config(cfg, run_dir / "config.yaml")
+    if task == "detect" and isinstance(base_dataset(dataset), CocoDataset):  # depth does not read the boxes
+        base_dataset(dataset).check_boxes()
+    before = set(os.listdir(run_dir)) if run_dir.is_dir() else None
     fn = finetune_detection if task == "detect" else finetune_depth
-    return fn(cfg, run_dir, dataset, resume=resume, progress=progress)
+    try:
+        save_config(cfg, run_dir / "config.yaml")
+        return fn(cfg, run_dir, dataset, resume=resume, progress=progress)
+    except BaseException:
+        if not resume and not (run_dir / "checkpoints" / "last.pt").exists():
+            _remove_new(run_dir, before)
+        raise
+
+
+def _remove_new(run_dir: Path, before: set[str] | None) -> None:
+    """Remove what a failed start wrote: ``run_dir`` itself if it did not exist (``before`` is
+    None), else the entries that were not in it before."""
+    import shutil
+
+    if before is None:
+        shutil.rmtree(run_dir, ignore_errors=True)
+        return
+    for name in set(os.listdir(run_dir)) - before if run_dir.is_dir() else ():
+        p = run_dir / name
+        shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
 
 
 def resolve_model_path(model: str | os.PathLike) -> Path:

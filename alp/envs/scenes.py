@@ -1,4 +1,12 @@
-"""Scene sets: the protocol's train/test splits by name, or any ``wad:MAP`` list."""
+"""Scene sets: the protocol's train/test splits by name, or any ``wad:MAP`` list.
+
+A list is written ``wad:MAP,wad:MAP,...``. An item without a WAD is a map of the item's
+before it (the first: of Freedoom 2), so ``freedoom1:E1M1,E1M2`` names two maps of Freedoom 1
+and ``MAP01,MAP02`` two of Freedoom 2. A WAD is a shipped name (``freedoom1``, ``freedoom2``)
+or a path to a ``.wad`` file; a bare path (``/path/x.wad``, no ``:MAP``) means every map in
+it. Each map may appear once: a list that names one twice is refused (a map listed twice
+would be collected, or explored, twice as often, which no protocol asks for).
+"""
 from __future__ import annotations
 
 import dataclasses
@@ -65,16 +73,46 @@ def resolve_scene(scene: str) -> SceneSpec:
     return SceneSpec(name=name, wad_path=path, map=m.upper(), iwad=iwad)
 
 
+def _expand(items: list[str]) -> list[str]:
+    """``wad:MAP`` items with their WAD written out (an item without one takes the previous
+    item's), a bare WAD path replaced by all its maps."""
+    out, wad = [], DEFAULT_WAD
+    for item in items:
+        item = item.strip()
+        w, sep, m = item.rpartition(":")
+        if not sep and (os.path.isfile(item) or item.lower().endswith(".wad")):  # a bare WAD path
+            if not os.path.isfile(item):
+                raise UserError(f"WAD file {item} does not exist; valid: a path to a .wad file (all its maps) "
+                                f"or PATH:MAP such as {item}:MAP01")
+            maps = wad_maps(os.path.abspath(item))
+            if not maps:
+                raise UserError(f"{item} holds no map (no MAPxx or ExMy lump); valid: a WAD with maps")
+            out += [f"{item}:{mp}" for mp in maps]
+            wad = item
+            continue
+        wad = w or wad
+        out.append(f"{wad}:{m}")
+    return out
+
+
 def resolve_scenes(scenes: str | list[str]) -> list[SceneSpec]:
-    """A split name (``train``, ``test``), a comma-separated string, or a list of scenes."""
+    """A split name (``train``, ``test``), a comma-separated string, or a list of scenes
+    (module docstring: an item without a WAD, a bare WAD path, duplicates)."""
     if isinstance(scenes, str):
         if scenes in SPLITS:
             scenes = SPLITS[scenes]
         else:
-            scenes = [s for s in scenes.split(",") if s]
+            scenes = [s for s in scenes.split(",") if s.strip()]
     if not scenes:
         raise UserError(f"empty scene set; valid: {', '.join(SPLITS)} or a list of wad:MAP")
-    return [resolve_scene(s) for s in scenes]
+    specs = [resolve_scene(s) for s in _expand(list(scenes))]
+    seen: set[str] = set()
+    for spec in specs:
+        if spec.name in seen:
+            raise UserError(f"scene {spec.name} is listed twice; valid: each map once "
+                            f"({', '.join(dict.fromkeys(s.name for s in specs))})")
+        seen.add(spec.name)
+    return specs
 
 
 def scene_list(scenes: str | Sequence[str]) -> list[str]:

@@ -193,8 +193,11 @@ class Pretrainer:
                     try:
                         m = self.train_update()
                     except NonFiniteLoss as e:
-                        print(f"alp pretrain: stopped at update {self.update}: {e}; the last good checkpoint "
-                              f"({checkpoint_path(self.run_dir, self.rank)}) is kept", flush=True)
+                        # Name a checkpoint only if one exists (a run that diverges at once has none).
+                        ck = checkpoint_path(self.run_dir, self.rank)
+                        kept = f"the last good checkpoint ({ck}) is kept" if ck.exists() else \
+                            "no checkpoint was written yet, so the run dir is removed; try a lower learning rate"
+                        print(f"alp pretrain: stopped at update {self.update}: {e}; {kept}", flush=True)
                         return 3
                     self.history.append(m)
                     self.runlog.scalars(m, self.update, self.frames, self.episodes.last_trajectories)
@@ -241,10 +244,18 @@ class Pretrainer:
 
 def pretrain(cfg: dict, run_dir: str | os.PathLike, resume: bool = False, max_updates: int | None = None,
              log: bool = True) -> tuple[int, Pretrainer]:
-    """Build a :class:`Pretrainer`, run it, close it; returns (exit code, trainer)."""
+    """Build a :class:`Pretrainer`, run it, close it; returns (exit code, trainer).
+
+    A fresh run that ends without writing a checkpoint (a non-finite loss at once, a full disk)
+    leaves no run dir behind: it could be neither resumed nor started again in the same --out."""
+    run_dir = Path(run_dir)
+    created = not resume and not run_dir.exists()
     trainer = Pretrainer(cfg, run_dir, resume=resume, max_updates=max_updates, log=log)
+    code = None
     try:
         code = trainer.train()
     finally:
         trainer.close()
+        if created and code != 0 and trainer.is_main and not checkpoint_path(run_dir, 0).exists():
+            shutil.rmtree(run_dir, ignore_errors=True)
     return code, trainer
