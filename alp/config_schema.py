@@ -347,6 +347,7 @@ class Collect(Section):
     enabled: Bool
     images_per_scene: Count
     events: Count
+    min_instances: Int(ge=0)
 
 
 class RecordFrames(Section):
@@ -545,6 +546,8 @@ class DetectModel(Section):
     # RPN proposals kept at test time (detect.yaml); null: torchvision's 1000 / 1000.
     rpn_pre_nms_top_n_test: Optional[Count] = None
     rpn_post_nms_top_n_test: Optional[Count] = None
+    rpn_pre_nms_top_n_train: Optional[Count] = None
+    rpn_post_nms_top_n_train: Optional[Count] = None
 
 
 class TrainCommon(Section):

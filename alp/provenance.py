@@ -14,7 +14,9 @@ import alp
 # the number, so finished grid nodes stay valid across sessions while the code is reshaped.
 # The source hash of the packages a node runs is still recorded with its result.
 # evaluate 2: detection records carry per-image bootstrap 95 % intervals of AP50.
-RESULT_VERSIONS = {"eval": 1, "pretrain": 1, "policy": 1, "finetune": 1, "evaluate": 2}
+# eval, pretrain, policy 2: map geometry is probed with a seeded engine (GEOMETRY_VERSION 7),
+# so the solid things an agent bumps into no longer depend on which process probed the map first.
+RESULT_VERSIONS = {"eval": 2, "pretrain": 2, "policy": 2, "finetune": 1, "evaluate": 2}
 
 
 def code_version() -> dict:

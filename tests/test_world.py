@@ -208,12 +208,38 @@ def test_scenes_of_another_wad_collect_exactly_those_maps(tmp_path):
 
 
 def test_smoke_pretraining_collects_labelled_instances(tmp_path):
-    """The smoke pipeline's fine-tuning data holds instances (protocol v1's held none)."""
+    """The smoke pipeline's fine-tuning data holds instances by its collection rule
+    (collect.min_instances=1 at smoke: only frames that hold an object are kept), not by the
+    trajectory's luck: every image has an annotation. Its run is a function of the seed alone
+    (the map geometry no longer depends on the cache's history: test below)."""
     from alp.config import load_config
     from alp.rl.trainer import pretrain
 
     cfg = load_config("rnd_alp", "smoke", ["log.progress=false"])
+    assert cfg["collect"]["min_instances"] == 1
     code, _ = pretrain(cfg, tmp_path / "run", log=False)
     assert code == 0
     ann = json.loads((tmp_path / "run" / "dataset" / "annotations.json").read_text())
-    assert len(ann["images"]) >= 12 and len(ann["annotations"]) >= 1
+    with_ann = {a["image_id"] for a in ann["annotations"]}
+    assert len(ann["images"]) >= 12 and with_ann == {im["id"] for im in ann["images"]}
+
+
+def test_map_geometry_is_the_same_whichever_cache_probes_it(tmp_path):
+    """Two fresh processes on two cold caches probe MAP14 (whose zombies step before `freeze`
+    lands) into the same geometry: the solid things and free cells that block the agent's
+    moves. Unseeded, one probe in eleven put a Zombieman 8 units off, and runs on that cache
+    took other paths (the smoke test above then collected 0 instances)."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import hashlib, json; from alp.envs.geometry import load_geometry; "
+            "g = load_geometry('freedoom2:MAP14'); "
+            "print(hashlib.sha1(json.dumps(g.objects).encode() + g.free.tobytes() + g.reachable.tobytes()).hexdigest())")
+    out = []
+    for i in range(2):
+        env = {**os.environ, "ALP_CACHE": str(tmp_path / f"cache{i}")}
+        out.append(subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                                  check=True).stdout.strip())
+        assert list((tmp_path / f"cache{i}" / "maps").glob("freedoom2_MAP14-*.npz"))  # probed there, not read
+    assert out[0] == out[1] and len(out[0]) == 40

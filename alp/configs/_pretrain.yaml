@@ -62,6 +62,7 @@ collect:
   enabled: true
   images_per_scene: 10000  # paper: 10,000 labelled images per train scene... sampled 100 times
   events: 100              # collections spread evenly over training
+  min_instances: 0         # keep only frames holding this many labelled instances (0: the paper's uniform subset)
 record_frames:
   enabled: false
   chunk_size: 1024
@@ -79,7 +80,9 @@ scales:
     ppo: {num_steps: 32, num_minibatches: 2}
     idm: {proj_hidden: 64, proj_dim: 64, pred_hidden: 64}
     reward: {rnd_hidden: 64, rnd_out: 32, crl_hidden: 64, crl_out: 64}
-    collect: {images_per_scene: 12, events: 4}  # 2 envs visit 2 scenes: enough frames to hold instances
+    # 2 envs visit 2 scenes; only frames that hold an object are kept (collect.min_instances), so the
+    # smoke fine-tunes always have instances to learn from, whatever the trajectory
+    collect: {images_per_scene: 12, events: 4, min_instances: 1}
     log: {checkpoint_every: 4, map_every: 8}
   cpu:
     num_envs: 8

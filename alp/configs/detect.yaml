@@ -30,6 +30,10 @@ model:
   # 1.9x slower at a lower AP50 (docs/benchmarks.md, "Test-time proposals").
   rpn_pre_nms_top_n_test: null
   rpn_post_nms_top_n_test: null
+  # ... and while training (null: torchvision's 2000 / 2000). The RPN and its NMS are ~half of a
+  # small-scale step's forward (docs/benchmarks.md); docs/calibration.md measures fewer.
+  rpn_pre_nms_top_n_train: null
+  rpn_post_nms_top_n_train: null
 train:
   batch_size: 32
   lr: 0.02

@@ -35,7 +35,8 @@ import numpy as np
 PLAYER_RADIUS = 16.0
 PLAYER_HEIGHT = 56.0
 MAX_STEP = 24.0
-GEOMETRY_VERSION = 6
+GEOMETRY_VERSION = 7  # 7: the probe's engine is seeded (GEOMETRY_PROBE_SEED): the same things on every cache
+GEOMETRY_PROBE_SEED = 0
 
 # Solid decorations block the player like walls (Doom's thing radius, map units): a start
 # or step into one would put the player inside it, and the engine then stands it on top
@@ -595,7 +596,13 @@ def load_geometry(scene: str, obstacles: tuple[str, ...] | None = None) -> MapGe
             return MapGeometry.from_npz(path)
         except Exception:  # a torn cache file is rebuilt, never trusted
             path.unlink(missing_ok=True)
-    game = make_game(spec, resolution="160x120", depth=False, labels=False, info=True, obstacles=obstacles)
+    # A fixed engine seed: monsters take their first step before `freeze` lands, in a direction
+    # the engine's RNG picks, and the solid things recorded here decide where the agent's moves
+    # are blocked. Unseeded, whichever process first probed a map fixed its things for every
+    # later run on that cache, so a run's trajectory depended on the cache's history (issue 29:
+    # a smoke run on a cold cache collected 0 instances, on a warm one 3).
+    game = make_game(spec, resolution="160x120", depth=False, labels=False, info=True, obstacles=obstacles,
+                     seed=GEOMETRY_PROBE_SEED)
     try:
         new_episode(game)
         st = game.get_state()

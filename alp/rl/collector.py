@@ -31,11 +31,18 @@ class Collector:
 
     After collection event e (of E), each scene's quota is ``images_per_scene*(e+1)/E``;
     a scene missing from a rollout catches up at its next event.
+
+    ``min_instances`` (``collect.min_instances``) keeps only frames whose view holds at
+    least that many labelled instances, the rule the evaluation views use
+    (``collect_eval.min_instances``). 0, the default, is the paper's uniform subset of
+    the frames; the smoke scale sets 1, so that its few images all hold an object and its
+    fine-tunes have something to learn whatever the trajectory.
     """
 
     def __init__(self, out_dir: Path, scenes: list[str], images_per_scene: int, events: int,
-                 num_updates: int, rng: np.random.Generator, resume: bool, info: dict):
+                 num_updates: int, rng: np.random.Generator, resume: bool, info: dict, min_instances: int = 0):
         self.scenes = scenes
+        self.min_instances = min_instances
         self.images_per_scene = images_per_scene
         self.events = max(1, min(events, num_updates))
         self.every = max(1, num_updates // self.events)
@@ -54,7 +61,8 @@ class Collector:
         target = math.ceil(self.images_per_scene * (e + 1) / self.events)
         by_scene: dict[str, list[dict]] = {}
         for f in frames:
-            by_scene.setdefault(f["scene"], []).append(f)
+            if len(f["objects"]) >= self.min_instances:
+                by_scene.setdefault(f["scene"], []).append(f)
         added = 0
         for scene in self.scenes:
             want = min(target, self.images_per_scene) - self.counts[scene]

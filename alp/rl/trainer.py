@@ -109,9 +109,10 @@ class Pretrainer:
         if cfg["collect"]["enabled"] and self.is_main:
             scenes = [s.name for s in resolve_scenes(cfg["env"]["scenes"])]
             c = cfg["collect"]
-            self.collector = Collector(self.run_dir / "dataset", scenes, int(c["images_per_scene"]), int(c["events"]),
+            self.collector = Collector(self.run_dir / "dataset", scenes, c["images_per_scene"], c["events"],
                                        self.num_updates, self.np_rng, resume,
-                                       {"method": cfg.get("name"), "scale": cfg.get("scale"), "stage": "pretrain"})
+                                       {"method": cfg.get("name"), "scale": cfg.get("scale"), "stage": "pretrain"},
+                                       min_instances=c["min_instances"])
         self.history: list[dict] = []  # per-update metrics (tests, benchmarks)
         self.code_version = code_version()  # saved in checkpoints (repr.pt gets the one at its export)
         obs = self.sampler.reset()  # the workers were seeded with env_seed + i
