@@ -22,7 +22,7 @@ from typing import Annotated, Any, Literal, Optional, Union
 from pydantic import BaseModel, ConfigDict, PlainValidator, model_validator
 from pydantic_core import PydanticCustomError
 
-__all__ = ["CONFIG_SCHEMAS", "schema_for", "Pretrain", "SSL", "CollectEval", "Detect", "Depth", "EnvOnly"]
+__all__ = ["CONFIG_SCHEMAS", "schema_for", "Pretrain", "SSL", "CollectEval", "Detect", "Depth", "EnvOnly", "Probe"]
 
 
 # ----------------------------------------------------------------------------- scalar types
@@ -630,16 +630,79 @@ class Depth(Downstream):
     eval: DownstreamEval
 
 
+# ----------------------------------------------------------------------------- frozen probes
+
+PROBE_LAYERS = ("layer1", "layer2", "layer3", "layer4")  # alp.downstream.probe.LAYERS
+
+
+def _probe_layer_item(x):
+    if x not in PROBE_LAYERS:
+        raise ValueError(x)
+    return x
+
+
+class ProbeModel(Section):
+    arch: Choice(*RESNETS)
+    width: Float(gt=0)
+    norm: Choice("bn", "gn")
+    input_pool: Bool
+
+
+class ProbeFeatures(Section):
+    layers: ListOf(_probe_layer_item, valid=f"a list of ResNet stages among {', '.join(PROBE_LAYERS)}")
+    size: ListOf(_int_item, 2, "[h, w], the probe grid in cells")
+    batch_size: Count
+    workers: Int(ge=0)
+
+
+class ProbeData(Section):
+    holdout: Float(ge=0, lt=1)
+    split_seed: Seed
+    max_fit_images: Int(ge=2, null=True)
+
+
+class ProbeDepth(Section):
+    enabled: Bool
+    ridge: Float(ge=0)
+
+
+class ProbePresence(Section):
+    enabled: Bool
+    steps: Count
+    weight_decay: Float(ge=0)
+
+
+class ProbeSemantic(ProbePresence):
+    balanced: Bool
+
+
+class Probe(Section):
+    """``probe.yaml`` (``alp probe``)."""
+    task: Choice("probe")
+    seed: Seed
+    device: Device
+    torch_threads: Int(ge=0)
+    model: ProbeModel
+    features: ProbeFeatures
+    data: ProbeData
+    depth: ProbeDepth
+    presence: ProbePresence
+    semantic: ProbeSemantic
+    name: str
+    scale: Optional[str] = None
+
+
 # ----------------------------------------------------------------------------- which schema
 
 CONFIG_SCHEMAS: dict[str, type[Section]] = {
-    "pretrain": Pretrain, "ssl": SSL, "collect_eval": CollectEval, "detect": Detect, "depth": Depth, "env": EnvOnly}
+    "pretrain": Pretrain, "ssl": SSL, "collect_eval": CollectEval, "detect": Detect, "depth": Depth, "env": EnvOnly,
+    "probe": Probe}
 
 
 def schema_for(cfg: dict) -> type[Section] | None:
     """The schema of a resolved config, told by its keys (a saved config.yaml has no ``base:``)."""
     task = cfg.get("task")
-    if task in ("detect", "depth"):
+    if task in ("detect", "depth", "probe"):
         return CONFIG_SCHEMAS[task]
     if "ppo" in cfg:
         return Pretrain

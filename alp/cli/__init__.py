@@ -12,6 +12,7 @@ as one line and exit with status 2.
     alp.cli.bench       bench env|pretrain|finetune
     alp.cli.pretrain    pretrain, eval-policy
     alp.cli.downstream  finetune, evaluate, show-predictions
+    alp.cli.probe       probe (frozen probes of a representation)
     alp.cli.smoke       smoke (one method end to end)
     alp.cli.reproduce   reproduce (the README's main job: the paper's tables)
 """
@@ -21,10 +22,10 @@ import argparse
 import sys
 
 from alp.cli.args import add_scale_args  # noqa: F401 - the shared arguments, re-exported
-from alp.cli import bench, data, downstream, envs, pretrain, reproduce, smoke
+from alp.cli import bench, data, downstream, envs, pretrain, probe, reproduce, smoke
 
 # In the order `alp --help` lists them.
-COMMAND_MODULES = (envs, data, bench, pretrain, downstream, smoke, reproduce)
+COMMAND_MODULES = (envs, data, bench, pretrain, downstream, probe, smoke, reproduce)
 
 
 def build_parser() -> argparse.ArgumentParser:
