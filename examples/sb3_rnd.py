@@ -51,7 +51,7 @@ def main(argv=None) -> dict:
                    help="training budget, frames (the first budget reached ends training)")
     p.add_argument("--scenes", default="train", help="training scenes: train, test or a wad:MAP list")
     p.add_argument("--split", default="train", help="evaluation scenes (alp eval-policy's --split)")
-    p.add_argument("--episodes-per-scene", type=int, default=2)
+    p.add_argument("--episodes-per-scene", type=int, default=1, help="alp eval-policy's (its default: 2)")
     p.add_argument("--max-steps", type=int, default=512, help="episode length, training and evaluation")
     p.add_argument("--rnd-scale", default="cpu", help="the rnd config's scale the reward model comes from")
     p.add_argument("--seed", type=int, default=0, help="training seed")
