@@ -186,11 +186,15 @@ class Env(Section):
     turn_degrees: Float(gt=0)
     min_box_side: Share
     min_fill: Share
+    start_min_instances: Int(ge=0)
 
     @model_validator(mode="after")
     def _obs_size_needs_no_labels(self):
         if self.obs_size and self.labels:
             raise _rule(f"env.obs_size={self.obs_size} needs env.labels=false (labels stay at the render size)")
+        if self.start_min_instances and not self.labels:
+            raise _rule(f"env.start_min_instances={self.start_min_instances} needs env.labels=true "
+                        "(it counts labelled instances in view)")
         return self
 
 

@@ -317,3 +317,23 @@ def test_episode_draws_depend_only_on_seed_and_index(env_factory):
     _, info = other.reset()  # and goes on from there
     _, ref = env.reset()
     assert (info["scene"], info["pose"].tolist()) == (ref["scene"], ref["pose"].tolist())
+
+
+def test_start_rule_puts_an_object_in_view_and_leaves_uniform_starts_alone(env_factory):
+    """env.start_min_instances=1 (the smoke scale's): every episode starts with a labelled
+    instance in view, redrawn from the episode's own seeded stream. 0 (the default) keeps the
+    uniform start, the pose drawn first from that stream."""
+    ruled = env_factory(scenes=["MAP01", "MAP02", "MAP03"], start_min_instances=1)
+    plain = env_factory(scenes=["MAP01", "MAP02", "MAP03"])
+    seen_empty = 0
+    for seed in range(6):
+        _, info = ruled.reset(seed=seed)
+        assert len(info["objects"]) >= 1, seed
+        _, p = plain.reset(seed=seed)
+        seen_empty += len(p["objects"]) == 0
+        rng = np.random.default_rng([seed, 0])
+        rng.integers(3), rng.integers(2**31)  # the scene and the engine seed come first
+        assert np.allclose(p["pose"], load_geometry(p["scene"]).sample_pose(rng)), seed
+    assert seen_empty >= 1  # uniform starts do face empty views: the rule is what made the difference
+    with pytest.raises(UserError, match="start_min_instances"):
+        env_factory(scenes=["MAP01"], labels=False, start_min_instances=1)

@@ -9,6 +9,7 @@ env:
   turn_degrees: 30.0
   min_box_side: 0.05     # drop masks whose box side is under this share of the image side
   min_fill: 0.30         # ... or whose mask covers under this share of its box
+  start_min_instances: 0 # redraw an episode's start pose until its view holds this many labelled instances (0: uniform)
 scales:
   # shared/protocol.md: the paper scale renders RGB at 256x192 (ViZDoom's nearest to the paper's
   # 256x256); the small scales keep 160x120

@@ -80,9 +80,11 @@ scales:
     ppo: {num_steps: 32, num_minibatches: 2}
     idm: {proj_hidden: 64, proj_dim: 64, pred_hidden: 64}
     reward: {rnd_hidden: 64, rnd_out: 32, crl_hidden: 64, crl_out: 64}
-    # 2 envs visit 2 scenes; only frames that hold an object are kept (collect.min_instances), so the
-    # smoke fine-tunes always have instances to learn from, whatever the trajectory
-    collect: {images_per_scene: 12, events: 4, min_instances: 1}
+    # The smoke data holds objects by construction: 64-step episodes (8 starts over the run) start
+    # where an object is in view (env.start_min_instances, the evaluation views' rule), and only
+    # frames that hold an object are kept (collect.min_instances); collected at every update.
+    env: {max_steps: 64, start_min_instances: 1}
+    collect: {images_per_scene: 12, events: 8, min_instances: 1}
     log: {checkpoint_every: 4, map_every: 8}
   cpu:
     num_envs: 8

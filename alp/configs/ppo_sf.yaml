@@ -12,6 +12,6 @@ ppo: {epochs: 1, num_minibatches: 1}
 idm: {enabled: false}
 reward: {type: none}
 collect: {enabled: false}
-env: {labels: false, obs_size: 128x72, resolution: 160x120}  # Sample Factory's, at every scale
+env: {labels: false, obs_size: 128x72, resolution: 160x120, start_min_instances: 0}  # Sample Factory's, at every scale
 model: {backbone: {arch: sf_conv}, hidden_size: 512, core: gru}  # at every scale: a config's own values
                                                                   # beat its base's scales

@@ -97,6 +97,9 @@ class StepInfo(dict):
         return (dict, (self.copy(),))
 
 
+START_MAX_DRAWS = 50  # as collect_eval.max_draws: Doom levels are sparse, most uniform views hold nothing
+
+
 class DoomEnv(gym.Env):
     """One ViZDoom instance; each episode draws a scene and a random reachable pose."""
 
@@ -107,7 +110,8 @@ class DoomEnv(gym.Env):
                  max_steps: int = EPISODE_STEPS, forward_units: float = FORWARD_UNITS,
                  turn_degrees: float = TURN_DEGREES,
                  min_box_side: float = MIN_BOX_SIDE, min_fill: float = MIN_FILL, obs_size: str | None = None,
-                 obs: str = "dict", seed: int | None = None, render_mode: str | None = None):
+                 obs: str = "dict", seed: int | None = None, render_mode: str | None = None,
+                 start_min_instances: int = 0):
         from alp.errors import UserError
 
         if obs not in self.OBS:
@@ -124,6 +128,13 @@ class DoomEnv(gym.Env):
         self.forward_units = float(forward_units)
         self.turn_degrees = float(turn_degrees)
         self.min_box_side, self.min_fill = min_box_side, min_fill
+        # start_min_instances (env.start_min_instances): an episode's start pose is redrawn, from
+        # the same seeded stream, until its view holds this many labelled instances (at most
+        # START_MAX_DRAWS draws, the last kept), the rule of the evaluation views. 0: uniform starts.
+        if start_min_instances and not self.labels:
+            raise UserError(f"env.start_min_instances={start_min_instances} needs env.labels=true (it counts "
+                            "labelled instances in view)")
+        self.start_min_instances = int(start_min_instances)
         w, h = (int(v) for v in resolution.lower().split("x"))
         # obs_size: the RGB observation resized from the render resolution (Sample Factory's
         # 160x120 -> 128x72), done here so a vector env's workers share the work.
@@ -208,17 +219,19 @@ class DoomEnv(gym.Env):
         self.geometry = load_geometry(spec.name)
         engine_seed = options.get("engine_seed", int(rng.integers(2**31)))
         self._ensure_game(spec, engine_seed)
-        if "pose" in options:
-            x, y, heading = (float(v) for v in options["pose"])
-        else:
-            x, y, heading = self.geometry.sample_pose(rng)
         self._episode += 1
         self._step = 0
-        self._pose = np.array([x, y, heading % 360.0])
-        self._sector = int(self.geometry.sector_at(x, y)[0])
-        self._warp(x, y)
-        self._set_heading(self._pose[2])
-        return self._observe(blocked=False)
+        draws = 1 if "pose" in options or not self.start_min_instances else START_MAX_DRAWS
+        for _ in range(draws):
+            x, y, heading = (float(v) for v in options["pose"]) if "pose" in options else self.geometry.sample_pose(rng)
+            self._pose = np.array([x, y, heading % 360.0])
+            self._sector = int(self.geometry.sector_at(x, y)[0])
+            self._warp(x, y)
+            self._set_heading(self._pose[2])
+            obs, info = self._observe(blocked=False)
+            if len(info.get("objects", ())) >= self.start_min_instances:
+                break
+        return obs, info
 
     def step(self, action: int):
         if self._game is None:
