@@ -141,6 +141,30 @@ def test_sb3_ppo_learns_through_the_rnd_and_coverage_wrappers():
     assert rnd.novelty(probe) != before, "the reward model trained online"
 
 
+def test_crl_reward_is_centred_and_scaled_by_the_trainers_normaliser_per_window():
+    """CRL (``ppo.normalize_rewards: centered``): after each window of ``update_every`` frames the
+    trainer's RewardNormalizer takes that window's raw rewards; the next window's rewards are
+    (raw - that window's mean) / its running std."""
+    from alp.envs.wrappers import CRLRewardWrapper
+    from alp.rl.intrinsic import RewardNormalizer
+
+    env = CRLRewardWrapper(gym.make("alp/Doom-v0", scenes=SCENES, labels=False, max_steps=40), scale="smoke",
+                           update_every=8, seed=0)
+    try:
+        env.reset(seed=2)
+        steps = [env.step(i % 3) for i in range(16)]
+    finally:
+        env.close()
+    raw = torch.tensor([info["intrinsic_raw"] for *_, info in steps], dtype=torch.float64)
+    rewards = np.array([r for _, r, *_ in steps])
+    assert env.updates == 2 and "reward_model" in steps[7][-1] and "reward_model" in steps[15][-1]
+    assert np.allclose(rewards[:8], raw[:8].numpy()), "before the first update the running std is 1"
+    ref = RewardNormalizer(1, 0.99, "centered")
+    ref(raw[:8].view(-1, 1))
+    assert np.allclose(rewards[8:], ref.scale(raw[8:] - raw[:8].mean()).numpy())
+    assert len(np.unique(raw.numpy())) == 16
+
+
 def test_wrappers_refuse_a_reward_that_reads_the_policy():
     from alp.envs.wrappers import IntrinsicRewardWrapper
 
