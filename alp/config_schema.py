@@ -667,7 +667,8 @@ class ProbeData(Section):
 
 class ProbeDepth(Section):
     enabled: Bool
-    ridge: Float(ge=0)
+    ridge: ListOf(_pos_float_item, valid="a list of positive ridge strengths (one or more)")
+    folds: Int(ge=2)
 
 
 class ProbePresence(Section):

@@ -16,7 +16,7 @@ import alp
 # evaluate 2: detection records carry per-image bootstrap 95 % intervals of AP50.
 # eval, pretrain, policy 2: map geometry is probed with a seeded engine (GEOMETRY_VERSION 7),
 # so the solid things an agent bumps into no longer depend on which process probed the map first.
-RESULT_VERSIONS = {"eval": 2, "pretrain": 2, "policy": 2, "finetune": 1, "evaluate": 2}
+RESULT_VERSIONS = {"eval": 2, "pretrain": 2, "policy": 2, "finetune": 1, "evaluate": 2, "probe": 1}
 
 
 def code_version() -> dict:

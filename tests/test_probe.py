@@ -38,6 +38,28 @@ def test_average_precision_known_answers():
     assert average_precision(torch.tensor([0.9, 0.1]), torch.tensor([0, 0])) is None
 
 
+def test_cross_validated_ridge_equals_explicit_fold_fits():
+    """The held-out error of each fold, from the normal equations' sums, is that of a model fitted
+    on the other folds and applied to it (a linear model with a bias, weighted rows)."""
+    from alp.downstream.probe import _normal_equations, _solve_ridge, fit_depth
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(600, 5, generator=g)
+    y = x @ torch.randn(5, generator=g) + 0.5 * torch.randn(600, generator=g) + 3
+    w, groups = torch.rand(600, generator=g), torch.arange(60).repeat_interleave(10)
+    _, info = fit_depth(x, y, w, [0.01, 1.0, 100.0], groups=groups, folds=3)
+    for r in (0.01, 1.0, 100.0):
+        sq = 0.0
+        for f in range(3):
+            held = groups % 3 == f
+            a, b, _, t = _normal_equations(x[~held], y[~held], w[~held])
+            coef = _solve_ridge(a, b, t, r).float()
+            pred = x[held] @ coef[:-1] + coef[-1]
+            sq += float((w[held] * (pred - y[held]) ** 2).sum())
+        assert info["cv_rmse"][f"{r:g}"] == pytest.approx((sq / float(w.sum())) ** 0.5, rel=1e-5)
+    assert info["ridge"] == 0.01  # little noise, 60 images, 5 features: the weakest penalty wins
+
+
 def test_iou_and_semantic_labels():
     confusion = torch.tensor([[5, 1, 0], [2, 3, 0], [0, 0, 0]])  # rows truth, columns prediction
     assert iou_from_confusion(confusion) == [pytest.approx(5 / 8), pytest.approx(3 / 6), None]
@@ -88,9 +110,10 @@ def _depth_only(*over):
 
 def test_depth_probe_separates_a_backbone_trained_on_depth_from_random_ones(frames, depth_repr):
     """Held-out views of the maps the backbone learned depth on: its linear depth probe must beat
-    every random initialisation's by a margin. Measured (this machine, ridge 0.1, 40 fit / 40 held-out
-    images): fine-tunes of seeds 0, 1, 2 give 3.54, 3.60, 3.57 m; random seeds 0-3 give 4.07, 4.18,
-    3.86, 4.22 m; predicting the mean depth gives 4.22 m. The worst trained to the best random: 0.26 m."""
+    every random initialisation's by a margin. Measured (this machine, ridge picked by 5-fold
+    cross-validation, 40 fit / 40 held-out images): fine-tunes of seeds 0, 1, 2 give 3.57, 3.67, 3.55 m;
+    random seeds 0-3 give 4.02, 4.21, 3.93, 4.12 m; predicting the mean depth gives 4.22 m. The worst
+    trained to the best random: 0.26 m; this test's pair (seed 0 against random 0-2): 0.36 m."""
     probe_data = frames[1]
     trained = run_probe(_depth_only(), str(depth_repr), str(probe_data))
     assert trained["backbone"]["init"] == "file" and trained["backbone"]["input_pool"] is False  # from the file
@@ -143,3 +166,68 @@ def test_cli_probes_a_pretrained_repr_and_scratch(frames, tmp_path, capsys):
     assert main(["probe", str(tmp_path / "pre" / "repr.pt"), "--data", str(probe_data), "model.width=0.25",
                  "--out", str(tmp_path / "x.json")]) == 2
     assert "do not fit the model" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- alp reproduce
+
+
+def test_reproduce_plans_a_probe_per_representation_and_seed(tmp_path):
+    """Table P adds ``probe/REP/sS`` for each representation of the other requested tables (one
+    shared fit set, eval/probe, and the two evaluation sets); without P the plan has none; a probe
+    override or a probe result-version bump changes the probe nodes' keys only."""
+    from alp import provenance
+    from alp.reproduce.graph import Planner, parse_overrides
+
+    without = Planner("smoke", 2, tmp_path).plan(["T3"], {"scratch", "rnd_alp"})
+    assert not [n for n in without.nodes if n.startswith("probe/")] and "eval/probe" not in without.nodes
+    p = Planner("smoke", 2, tmp_path).plan(["T3", "P"], {"scratch", "rnd_alp"})
+    probes = {n for n in p.nodes if n.startswith("probe/")}
+    assert probes == {f"probe/{r}/s{s}" for r in ("scratch", "rnd_alp") for s in (0, 1)}
+    assert [e["representation"] for e in p.probes] == ["scratch", "rnd_alp"]
+    assert set(p.nodes["probe/rnd_alp/s1"].deps) == {"pretrain/rnd_alp/s1", "eval/probe", "eval/train", "eval/test"}
+    assert set(p.nodes["probe/scratch/s0"].deps) == {"eval/probe", "eval/train", "eval/test"}
+    assert p.nodes["probe/scratch/s0"].key != p.nodes["probe/scratch/s1"].key  # seeded random inits
+    assert p.nodes["eval/probe"].key not in (p.nodes["eval/train"].key, p.nodes["eval/test"].key)
+    assert {n: v.key for n, v in without.nodes.items()} == {n: p.nodes[n].key for n in without.nodes}
+    two = {"scratch", "rnd_alp"}
+    q = Planner("smoke", 2, tmp_path, parse_overrides(["probe.depth.folds=3"])).plan(["T3", "P"], two)
+    assert {n for n in p.nodes if p.nodes[n].key != q.nodes[n].key} == probes
+    bumped = dict(provenance.RESULT_VERSIONS, probe=provenance.RESULT_VERSIONS["probe"] + 1)
+    import unittest.mock
+
+    with unittest.mock.patch.dict(provenance.RESULT_VERSIONS, bumped):
+        r = Planner("smoke", 2, tmp_path).plan(["T3", "P"], {"scratch", "rnd_alp"})
+    assert {n for n in p.nodes if p.nodes[n].key != r.nodes[n].key} == probes
+    only = Planner("smoke", 1, tmp_path).plan(["P"], {"scratch", "rnd_alp", "crl"})  # P alone: every table's
+    assert [e["representation"] for e in only.probes] == ["scratch", "crl", "rnd_alp"]
+
+
+def test_report_shows_the_probe_table_with_differences_to_scratch(tmp_path):
+    """The report's probe table from made-up node results (a unit test of the report's arithmetic):
+    means, stds and the paired differences to the random initialisation, said to be alp's own."""
+    from alp.reproduce.graph import Planner, plan_to_json
+    from alp.reproduce.node import write_json
+    from alp.reproduce.report import build_report, flat
+
+    plan = Planner("smoke", 2, tmp_path / "cache").plan(["P"], {"scratch", "rnd_alp"})
+    results = tmp_path / "results"
+    (results / "nodes").mkdir(parents=True)
+    write_json(plan_to_json(plan), results / "plan.json")
+    made_up = {("scratch", 0): 4.0, ("scratch", 1): 4.2, ("rnd_alp", 0): 3.5, ("rnd_alp", 1): 3.9}
+    for (rep, seed), rmse in made_up.items():
+        node = plan.nodes[f"probe/{rep}/s{seed}"]
+        m = {"depth_rmse": rmse, "depth_rmse_mean_baseline": 5.0, "presence_map": 0.5 + 0.1 * (rep == "rnd_alp"),
+             "semantic_miou": 0.2, "semantic_miou_objects": 0.1}
+        write_json({"name": node.name, "kind": "probe", "key": node.key,
+                    "summary": {"metrics": {"train": m, "test": m}}, "seconds": 1.0, "cpu_seconds": 1.0,
+                    "finished": "now", "machine": {"host": "h", "cores": 2}},
+                   results / "nodes" / f"{flat(node.name)}.json")
+    md, _ = build_report(results)
+    text = md.read_text()
+    assert "## P: Frozen probes (alp's addition, not the paper's)" in text
+    assert "alp's addition, not the paper's: the paper only fine-tunes" in text
+    rows = [ln for ln in text.splitlines() if ln.startswith(("| From Scratch |", "| RND-ALP |"))]
+    assert rows[0].startswith("| From Scratch | 4.100 ± 0.141 | 50.0 ± 0.0 | 20.0 ± 0.0 |")
+    assert rows[1].startswith("| RND-ALP | 3.700 ± 0.283 | 60.0 ± 0.0 |")
+    assert "train depth RMSE +0.400 ± 0.141 (2/2 seeds better); train presence mAP +10.0 ± 0.0 (2/2" in text
+    assert "Predicting the fit set's mean depth everywhere: Train Split 5.000 m, Test Split 5.000 m." in text

@@ -21,7 +21,9 @@ data:
   max_fit_images: null # at most this many images to fit on (null: all the others)
 depth:                 # per-cell linear depth (metres), closed-form ridge regression
   enabled: true
-  ridge: 0.1           # L2 strength per unit of weight (features are standardised); 1e-3 overfit 40 images
+  ridge: [0.01, 0.1, 1.0, 10.0]  # L2 strengths per unit of weight (features standardised); the one of
+                       # lowest k-fold cross-validated RMSE on the fit set is used (one value: no choice)
+  folds: 5             # cross-validation folds, split by image
 presence:              # per-category presence, multi-label logistic regression on pooled features
   enabled: true
   steps: 200           # L-BFGS iterations (full batch)

@@ -7,8 +7,9 @@ seed-to-seed noise of a whole Mask R-CNN fine-tune:
 
 - **depth**: a linear map (a 1x1 convolution) from the feature map, resized to a fixed low
   resolution ``features.size``, to depth in metres; fitted by ridge regression on the cells'
-  valid-pixel mean depth; scored as RMSE in metres at each image's full resolution (the
-  prediction bilinearly upsampled), beside the RMSE of predicting the fit set's mean depth.
+  valid-pixel mean depth (the strength picked by cross-validation on the fit set); scored as
+  RMSE in metres at each image's full resolution (the prediction bilinearly upsampled),
+  beside the RMSE of predicting the fit set's mean depth.
 - **presence**: which of the eight categories an image holds: a multi-label logistic
   regression on the globally pooled features; scored as mean average precision.
 - **semantic**: a coarse semantic map (background and the eight categories, from the
@@ -17,10 +18,10 @@ seed-to-seed noise of a whole Mask R-CNN fine-tune:
 Features: the chosen ResNet stages (``layer1`` .. ``layer4``) of the backbone in eval mode,
 each bilinearly resized to ``features.size`` and concatenated (``[C, h, w]``); their global
 averages at native resolution, concatenated, for presence (``[C]``). Each channel is
-standardised with the fit set's mean and std, so one regularisation strength suits every
-representation. The fit set's features are held in memory
-(``images x C x h x w`` floats: 500 images of a width-0.125 ResNet-18 at 15x20, 112
-channels, take 67 MB); the scored sets stream through.
+standardised with the fit set's mean and std, so the regularisation means the same for
+every representation. The fit set's features are held in memory (``images x C x h x w``
+floats: 500 images of a width-0.125 ResNet-18 at 15x20, 112 channels, take 67 MB); the
+scored sets stream through.
 
 Deterministic given the config: the random initialisation draws from ``seed``, the held-out
 images from ``data.split_seed``, and the heads are fitted by closed-form ridge regression
@@ -231,21 +232,52 @@ def _rows(maps: torch.Tensor) -> torch.Tensor:
     return maps.permute(0, 2, 3, 1).reshape(-1, maps.shape[1])
 
 
-def fit_depth(x: torch.Tensor, y: torch.Tensor, weight: torch.Tensor, ridge: float) -> torch.Tensor:
-    """Weighted ridge regression ``y ~ x @ w[:-1] + w[-1]`` (bias not penalised), in closed form.
-
-    ``x`` ``[P, C]`` standardised features, ``y`` ``[P]`` metres, ``weight`` ``[P]`` (valid pixels
-    of each cell; 0 leaves the cell out). ``ridge`` is per unit of total weight, so it means
-    the same whatever the number of images. Closed form rather than gradient steps: the exact
-    least-squares optimum, deterministic, and faster than any iterative fit.
-    """
+def _normal_equations(x: torch.Tensor, y: torch.Tensor, weight: torch.Tensor) -> tuple:
+    """``(A, b, s, total weight)`` of weighted least squares with a bias column: ``A = Xb^T W Xb``,
+    ``b = Xb^T W y``, ``s = y^T W y``; sums, so those of disjoint row sets add up."""
     xd, yd, wd = x.double(), y.double(), weight.double()
     xb = torch.cat([xd, torch.ones(len(xd), 1, dtype=xd.dtype)], 1)
-    a = xb.T @ (xb * wd[:, None])
-    reg = torch.full((xb.shape[1],), float(ridge) * float(wd.sum()), dtype=xd.dtype)
-    reg[-1] = 0.0
-    b = xb.T @ (wd * yd)
-    return torch.linalg.solve(a + torch.diag(reg), b).float()  # [C + 1]
+    return xb.T @ (xb * wd[:, None]), xb.T @ (wd * yd), float((wd * yd * yd).sum()), float(wd.sum())
+
+
+def _solve_ridge(a: torch.Tensor, b: torch.Tensor, total: float, ridge: float) -> torch.Tensor:
+    reg = torch.full((a.shape[0],), float(ridge) * total, dtype=a.dtype)
+    reg[-1] = 0.0  # the bias is not penalised
+    return torch.linalg.solve(a + torch.diag(reg), b)
+
+
+def fit_depth(x: torch.Tensor, y: torch.Tensor, weight: torch.Tensor, ridges: list[float], *,
+              groups: torch.Tensor | None = None, folds: int = 5) -> tuple[torch.Tensor, dict]:
+    """Weighted ridge regression ``y ~ x @ w[:-1] + w[-1]`` in closed form; returns ``(w [C + 1], info)``.
+
+    ``x`` ``[P, C]`` standardised features, ``y`` ``[P]`` metres, ``weight`` ``[P]`` (valid pixels
+    of each cell; 0 leaves the cell out). A ridge strength is per unit of total weight, so it
+    means the same whatever the number of images. With several ``ridges``, the one of lowest
+    ``folds``-fold cross-validated RMSE is used, the folds split by image (``groups`` ``[P]``:
+    each row's image): a linear map from 100+ features fitted on a few dozen images
+    extrapolates metres badly unless its strength suits the features, which differ from one
+    representation to the next. Closed form rather than gradient steps: the exact optimum,
+    deterministic, and each fold's error follows from the sums alone.
+    """
+    ridges = [float(r) for r in ridges]
+    info: dict = {"ridge": ridges[0]}
+    if len(ridges) > 1:
+        if groups is None:
+            raise ValueError("cross-validating the ridge needs groups (the image of each row)")
+        fold_of = groups % int(folds)
+        parts = [_normal_equations(x[fold_of == f], y[fold_of == f], weight[fold_of == f]) for f in range(folds)]
+        a_all, b_all = sum(p[0] for p in parts), sum(p[1] for p in parts)
+        t_all = sum(p[3] for p in parts)
+        cv = {}
+        for r in ridges:
+            sq = 0.0
+            for a, b, s, t in parts:  # held-out error: s - 2 w.b + w.A.w, with w fitted on the other folds
+                w = _solve_ridge(a_all - a, b_all - b, t_all - t, r)
+                sq += s - 2 * float(w @ b) + float(w @ a @ w)
+            cv[r] = (max(sq, 0.0) / t_all) ** 0.5
+        info = {"ridge": min(cv, key=cv.get), "cv_rmse": {f"{r:g}": v for r, v in cv.items()}, "folds": int(folds)}
+    a, b, _, t = _normal_equations(x, y, weight)
+    return _solve_ridge(a, b, t, info["ridge"]).float(), info
 
 
 def _lbfgs(params: list[torch.Tensor], loss_fn, steps: int) -> None:
@@ -302,12 +334,16 @@ class Heads(nn.Module):
         self.mean_depth = float(fit["mean_depth"])
         self.std_maps, self.std_pooled = Standardise(fit["maps"]), Standardise(fit["pooled"])
         self.depth = self.presence = self.semantic = None
+        self.depth_fit: dict = {}
         maps = None
         if cfg["depth"]["enabled"] or cfg["semantic"]["enabled"]:
             maps = _rows(self.std_maps(fit["maps"]))
         if cfg["depth"]["enabled"]:
-            self.depth = fit_depth(maps, fit["depth"].flatten(), fit["depth_weight"].flatten(),
-                                   float(cfg["depth"]["ridge"]))
+            h, w = fit["depth"].shape[-2:]
+            groups = torch.arange(len(fit["depth"])).repeat_interleave(h * w)  # the image of each row
+            self.depth, self.depth_fit = fit_depth(maps, fit["depth"].flatten(), fit["depth_weight"].flatten(),
+                                                   cfg["depth"]["ridge"], groups=groups,
+                                                   folds=int(cfg["depth"]["folds"]))
         if cfg["presence"]["enabled"]:
             pc = cfg["presence"]
             self.presence = fit_linear_classifier(self.std_pooled(fit["pooled"]), fit["presence"], NUM_CLASSES,
@@ -478,7 +514,8 @@ def run_probe(cfg: dict, repr_: str, data: str, evals: dict[str, str] | None = N
         "task": "probe", "repr": info["repr"], "backbone": info, "data": str(Path(data).resolve()),
         "eval": {name: str(Path(p).resolve()) for name, p in evals.items()},
         "n_images": {"fit": len(fit_idx), "holdout": len(held_idx), **{k: len(v) for k, v in others.items()}},
-        "feature_dims": feature_dims, "metrics": metrics, "seconds": seconds, "device": str(device),
+        "feature_dims": feature_dims, "depth_fit": heads.depth_fit, "metrics": metrics, "seconds": seconds,
+        "device": str(device),
         "torch_threads": torch.get_num_threads(),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "code_version": code_version(), "config": cfg,

@@ -7,6 +7,8 @@ Node kinds and what each runs (every one is an ``alp`` command a user could type
     policy/METHOD/sS                   alp eval-policy RUN --split test        (pretrain: coverage, trajectory map)
     finetune/TASK/REPR@DATA/sS         alp finetune TASK --data ... --init ... (pretrain of DATA, of REPR)
     evaluate/TASK/REPR@DATA/sS/SPLIT   alp evaluate, show-predictions          (finetune, eval/SPLIT)
+    probe/REPR/sS                      alp probe REPR --data ... --eval ...    (pretrain of REPR, eval/probe,
+                                                                               eval/SPLIT)
 
 A node's key hashes its resolved config (paths of inputs left out), its inputs' keys, and the
 code version that matters to it: the declared result version of its kind
@@ -38,10 +40,11 @@ CODE = {
     "policy": ("envs", "data", "models", "rl", "eval/maps.py", "config.py"),
     "finetune": ("data", "models", "downstream", "config.py"),
     "evaluate": ("data", "models", "downstream", "eval", "config.py"),
+    "probe": ("data", "models", "downstream", "eval", "config.py"),
 }
 # eval-policy episodes per test scene and their length (None: the run's episode length).
 POLICY_EPISODES = {"smoke": (1, 64), "cpu": (2, None), "paper": (4, None)}
-OVERRIDE_TARGETS = ("pretrain", "finetune", "detect", "depth", "collect_eval")
+OVERRIDE_TARGETS = ("pretrain", "finetune", "detect", "depth", "collect_eval", "probe")
 
 
 @functools.lru_cache(maxsize=None)
@@ -113,13 +116,15 @@ class Plan:
     # table id -> list of {"label", "status" ("ok" or why not), "evaluate": {"task/split/seed": node name}}
     rows: dict[str, list[dict]]
     methods: dict[str, dict]  # method -> {"status", "pretrain": [node names], "policy": [node names]}
+    # [{"representation", "label", "status", "probe": [node names per seed]}] (alp.reproduce.probes)
+    probes: list[dict] = field(default_factory=list)
 
 
 def parse_overrides(items: list[str]) -> dict[str, list[str]]:
     """``["detect.train.max_steps=20", "rnd.ppo.lr=1e-3"]`` -> ``{"detect": ["train.max_steps=20"], ...}``.
 
     The first dotted part names what the value applies to: ``pretrain`` (every method), a method
-    of ``tables.METHODS``, ``finetune`` (both tasks), ``detect``, ``depth`` or ``collect_eval``.
+    of ``tables.METHODS``, ``finetune`` (both tasks), ``detect``, ``depth``, ``collect_eval`` or ``probe``.
     """
     out: dict[str, list[str]] = {}
     valid = (*OVERRIDE_TARGETS, *T.METHODS)
@@ -180,6 +185,8 @@ class Planner:
                 load_config("collect_eval", self.scale, items)
             elif target == "pretrain":
                 load_config("_pretrain", self.scale, items)
+            elif target == "probe":
+                load_config("probe", self.scale, items)
             elif self._config_exists(T.METHODS[target]):
                 load_config(T.METHODS[target].config, self.scale, items)
 
@@ -360,9 +367,14 @@ class Planner:
             pol = [self.policy_node(name, s).name for s in range(self.seeds)] \
                 if not T.METHODS[name].frames_from else []
             mstat[name] = {"status": "ok", "label": T.METHODS[name].label, "pretrain": pre, "policy": pol}
-        return Plan(self.scale, self.seeds, list(table_ids), self.nodes, rows, mstat)
+        probes = []
+        if any(T.TABLES[tid].probes for tid in table_ids):
+            from alp.reproduce.probes import add_probe_nodes
+
+            probes = add_probe_nodes(self, table_ids, methods)
+        return Plan(self.scale, self.seeds, list(table_ids), self.nodes, rows, mstat, probes)
 
 
 def plan_to_json(plan: Plan) -> dict:
     return {"scale": plan.scale, "seeds": plan.seeds, "tables": plan.tables, "rows": plan.rows,
-            "methods": plan.methods, "nodes": {n: v.to_json() for n, v in plan.nodes.items()}}
+            "methods": plan.methods, "probes": plan.probes, "nodes": {n: v.to_json() for n, v in plan.nodes.items()}}

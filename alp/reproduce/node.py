@@ -358,8 +358,14 @@ def _run_evaluate(d: Path, s: dict, notes: list[str]) -> dict:
     return out
 
 
+def _run_probe(d: Path, s: dict, notes: list[str]) -> dict:
+    from alp.reproduce.probes import run_probe_node
+
+    return run_probe_node(d, s, _alp)
+
+
 RUNNERS = {"eval": _run_eval, "pretrain": _run_pretrain, "policy": _run_policy, "finetune": _run_finetune,
-           "evaluate": _run_evaluate}
+           "evaluate": _run_evaluate, "probe": _run_probe}
 
 
 def _cpu_seconds() -> float:

@@ -385,7 +385,7 @@ def timing_section(res: Results) -> list[str]:
         machines[(mc.get("host"), mc.get("cpu"), mc.get("cores"), mc.get("gpu"))] = True
     lines = [TIMING_HEADING, "", "| part | nodes | wall total (s) | mean wall per node (s) | CPU total (s) |",
              "|---|---|---|---|---|"]
-    for k in ("eval", "pretrain", "policy", "finetune", "evaluate"):
+    for k in ("eval", "pretrain", "policy", "finetune", "evaluate", "probe"):
         if k in kinds:
             v, c = kinds[k], cpu.get(k, [])
             lines.append(f"| {k} | {len(v)} | {sum(v):.0f} | {sum(v) / len(v):.1f} | "
@@ -449,7 +449,12 @@ def build_report(results: Path) -> tuple[Path, Path]:
              "seeds (a count in brackets when fewer seeds finished); paper: the paper's number. AP50 in percent, "
              "depth RMSE in metres (lower is better).", ""]
     for tid in p["tables"]:
-        lines += table_section(res, T.TABLES[tid])
+        if T.TABLES[tid].probes:  # alp's frozen probes, not the paper's (alp.reproduce.probes)
+            from alp.reproduce.probes import probe_section
+
+            lines += probe_section(res)
+        else:
+            lines += table_section(res, T.TABLES[tid])
     lines += methods_section(res) + [""] + predictions_section(res) + [""] + timing_section(res)
     text = "\n".join(lines)
     md = Path(results) / "report.md"

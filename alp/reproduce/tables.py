@@ -111,6 +111,9 @@ class Table:
     finetune: tuple[str, ...] = ()
     scales: tuple[str, ...] | None = None
     paper: bool = True  # False: alp's own table, with no paper column
+    # The frozen-probe table (alp.reproduce.probes): no rows of its own; a probe of every
+    # representation the other requested tables use (of every table, when it is asked alone).
+    probes: bool = False
 
     @property
     def columns(self) -> tuple[str, ...]:
@@ -180,6 +183,9 @@ TABLES = {t.id: t for t in (
            _own("rnd_alp_cpc", "C1", "RND-ALP (CPC)")),
           (("CRL-ALP (SimCLR)", "CRL"), ("RND-ALP (CPC)", "RND")),
           note="paper numbers from the appendix table (not in results.csv): alp/reproduce/paper_appendix.csv"),
+    # Not the paper's: frozen probes of each representation (alp probe), in minutes each.
+    Table("P", "Frozen probes (alp's addition, not the paper's): depth, object presence and a semantic map "
+          "read linearly off each frozen representation", (), (), paper=False, probes=True),
 )}
 
 
