@@ -571,3 +571,544 @@ def test_graceful_stop_asks_once_stops_on_the_second_signal_and_restores_handler
     assert signal.getsignal(signal.SIGTERM) is before
     with GracefulStop("update", enabled=False) as rank1:  # a non-main DD-PPO rank installs nothing
         assert signal.getsignal(signal.SIGTERM) is before and not rank1.requested
+
+
+# ============================================================================= issue 30
+# A cache that repairs itself, one-line errors at the edges, data and scene checks, nothing
+# left by a failed start, truthful messages; then further faults (named F1..F10 in the tests).
+# The grid: table T7 restricted to rnd_alp and random (9 nodes: 2 eval sets, 2 pretraining
+# runs, 1 fine-tune, 2 evaluations, 2 policy maps) with small eval sets and fine-tunes, run
+# once (``grid30``); the cases work on copies of its cache.
+
+R_GRID = ["--scale", "smoke", "--only", "T7", "--methods", "rnd_alp,random"]
+R_SMALL = ["collect_eval.images_per_scene.train=1", "collect_eval.images_per_scene.test=2",
+           "finetune.train.max_steps=12"]
+FT30 = "finetune/detect/rnd_alp@random/s0"
+GRID30_NODES = {"eval/train", "eval/test", "pretrain/random/s0", "pretrain/rnd_alp/s0", FT30,
+                "evaluate/detect/rnd_alp@random/s0/train", "evaluate/detect/rnd_alp@random/s0/test",
+                "policy/random/s0", "policy/rnd_alp/s0"}
+
+
+def _reproduce_cmd(cache: Path, results: Path, *extra: str) -> list[str]:
+    return _alp("reproduce", *R_GRID, "--cache", str(cache), "--results", str(results), *R_SMALL, *extra)
+
+
+def _reproduce(cache: Path, results: Path, *extra: str, timeout: float = 1800) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(_reproduce_cmd(cache, results, *extra), capture_output=True, text=True, env=env,
+                          timeout=timeout)
+
+
+def _numbers30(results: Path) -> str:
+    """The report without its time section (which differs between runs)."""
+    from alp.reproduce.report import TIMING_HEADING
+
+    return (results / "report.md").read_text().split(TIMING_HEADING)[0]
+
+
+def _node_dirs(cache: Path) -> dict[str, Path]:
+    return {json.loads(p.read_text())["name"]: p.parent for p in cache.glob("*/*/node.json")}
+
+
+@pytest.fixture(scope="module")
+def grid30(tmp_path_factory):
+    """The small T7 grid run once, uninterrupted: its cache, results, report numbers and node dirs."""
+    base = tmp_path_factory.mktemp("grid30")
+    cache, results = base / "cache", base / "results"
+    r = _reproduce(cache, results)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    dirs = _node_dirs(cache)
+    assert set(dirs) == GRID30_NODES
+    return {"cache": cache, "results": results, "numbers": _numbers30(results), "dirs": dirs}
+
+
+def _copy_cache(grid30, dst: Path) -> dict[str, Path]:
+    shutil.copytree(grid30["cache"], dst, symlinks=True)  # copy2: mtimes kept, as a cache at rest has them
+    return {name: dst / d.relative_to(grid30["cache"]) for name, d in grid30["dirs"].items()}
+
+
+def _half(path: Path) -> int:
+    size = path.stat().st_size
+    os.truncate(path, size // 2)
+    return size // 2
+
+
+def _done_lines(out: str) -> dict[str, str]:
+    """node name -> its "done" line in a reproduce's output (nodes this process ran)."""
+    got = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) >= 3 and parts[0].startswith("[") and parts[1] == "done":
+            got[parts[2]] = line
+    return got
+
+
+def test_issue30_damaged_cache_is_repaired_to_the_same_report_by_two_runs_at_once(grid30, tmp_path):
+    """Item 1 (and item 7's count): in a copy of the finished grid's cache,
+    - a finished fine-tune's run/model.pt and a finished pretraining's run/checkpoint.pt are truncated
+      (their result.json kept: the recorded sizes catch it),
+    - the rnd_alp pretraining's run/repr.pt is truncated and its result.json deleted (the issue's case),
+    - every other node loses result.json and outputs.json (a kill after a node's last output, before its
+      record).
+    Two `alp reproduce` processes then run at once on that cache: each node runs in exactly one of them,
+    each counts only the nodes it ran, the three damaged nodes are started over with one line naming the
+    node and the file (kept aside in damaged-*/), the eval sets are not collected again, and both reports
+    equal the clean one."""
+    dirs = _copy_cache(grid30, tmp_path / "cache")
+    damaged = {FT30: "run/model.pt", "pretrain/random/s0": "run/checkpoint.pt", "pretrain/rnd_alp/s0": "run/repr.pt"}
+    sizes = {name: _half(dirs[name] / rel) for name, rel in damaged.items()}
+    for name, d in dirs.items():
+        if name not in (FT30, "pretrain/random/s0"):
+            (d / "result.json").unlink()
+            (d / "outputs.json").unlink()
+    eval_files = {p: p.stat().st_mtime_ns for p in dirs["eval/test"].glob("data/rgb/*.png")}
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    procs = [subprocess.Popen(_reproduce_cmd(tmp_path / "cache", tmp_path / f"results{k}"), stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for k in (0, 1)]
+    outs = [p.communicate(timeout=1800) for p in procs]
+    for p, (out, err) in zip(procs, outs):
+        assert p.returncode == 0, out[-3000:] + err[-3000:]
+        assert "Traceback" not in err, err
+    ran = [_done_lines(out) for out, _ in outs]
+    assert not set(ran[0]) & set(ran[1]), "a node ran in both processes"
+    assert set(ran[0]) | set(ran[1]) == GRID30_NODES
+    for k, (out, _) in enumerate(outs):
+        assert f"{len(ran[k])} nodes run, {len(GRID30_NODES) - len(ran[k])} from the cache" in out, out
+        assert _numbers30(tmp_path / f"results{k}") == grid30["numbers"]
+    lines = {**ran[0], **ran[1]}
+    for name, line in lines.items():
+        if name in damaged:
+            assert "started over" in line and damaged[name] in line, line
+            kept = list(dirs[name].glob(f"damaged-*/{damaged[name]}"))
+            assert len(kept) == 1 and kept[0].stat().st_size == sizes[name]
+        else:
+            assert "started over" not in line, line
+    assert {p: p.stat().st_mtime_ns for p in eval_files} == eval_files, "the eval set was collected again"
+
+
+def _node_copy(grid30, tmp_path: Path, name: str) -> Path:
+    """A copy of one node's dir, in a cache of its own (for a node-level check that runs no command)."""
+    d = tmp_path / "cache" / grid30["dirs"][name].relative_to(grid30["cache"])
+    shutil.copytree(grid30["dirs"][name], d)
+    return d
+
+
+def _record_alp(monkeypatch) -> list[list[str]]:
+    from alp.reproduce import node
+
+    calls: list[list[str]] = []
+    monkeypatch.setattr(node, "_alp", lambda argv: calls.append(argv))
+    return calls
+
+
+def test_issue30_unfinished_finetune_with_a_damaged_model_starts_over(grid30, tmp_path, monkeypatch):
+    """The issue's case: model.pt truncated and result.json deleted. The node is not served as done:
+    its run is kept aside and the fine-tune starts fresh (the command is recorded, not run, here: the
+    real rerun of that path is the test above)."""
+    from alp.reproduce import node
+
+    d = _node_copy(grid30, tmp_path, FT30)
+    (d / "result.json").unlink()
+    size = _half(d / "run" / "model.pt")
+    calls, notes = _record_alp(monkeypatch), []
+    node._run_finetune(d, json.loads((d / "node.json").read_text())["spec"], notes)
+    assert len(calls) == 1 and "--resume" not in calls[0] and not (d / "run").exists()
+    assert len(notes) == 1 and "run/model.pt" in notes[0] and "started over" in notes[0]
+    assert [p.stat().st_size for p in d.glob("damaged-*/run/model.pt")] == [size]
+
+
+def test_issue30_F10_finetune_with_a_model_but_unfinished_is_resumed_not_served(grid30, tmp_path, monkeypatch):
+    """F10, a kill point: model.pt is written at every better validation, mid-run too (cpu scale:
+    validation every 400 of 800 steps), so a node killed after one held a model.pt and a checkpoint
+    but no result.json, and was served as finished with a half-trained model. Now a node with a
+    checkpoint is always resumed (a finished run's resume trains nothing)."""
+    from alp.reproduce import node
+
+    d = _node_copy(grid30, tmp_path, FT30)
+    (d / "result.json").unlink()
+    calls = _record_alp(monkeypatch)
+    node._run_finetune(d, json.loads((d / "node.json").read_text())["spec"], [])
+    assert len(calls) == 1 and "--resume" in calls[0]
+
+
+def test_issue30_unfinished_pretraining_with_an_unreadable_checkpoint_starts_over(grid30, tmp_path, monkeypatch):
+    """An unfinished node (no result.json, no repr.pt) whose checkpoint cannot be read: started over
+    with one note, the damaged checkpoint kept aside (before: `--resume` failed on every rerun)."""
+    from alp.reproduce import node
+
+    d = _node_copy(grid30, tmp_path, "pretrain/random/s0")
+    (d / "result.json").unlink()
+    (d / "run" / "repr.pt").unlink()
+    size = _half(d / "run" / "checkpoint.pt")
+    calls, notes = _record_alp(monkeypatch), []
+    with pytest.raises(Exception):  # the recorded command wrote nothing, so the summary finds no run
+        node._run_pretrain(d, json.loads((d / "node.json").read_text())["spec"], notes)
+    assert len(calls) == 1 and "--resume" not in calls[0]
+    assert len(notes) == 1 and "run/checkpoint.pt" in notes[0]
+    assert [p.stat().st_size for p in d.glob("damaged-*/run/checkpoint.pt")] == [size]
+
+
+def test_issue30_F5_unfinished_eval_set_with_a_damaged_journal_is_collected_again(grid30, tmp_path):
+    """F5: an eval set cut short whose journal has a damaged line before the last (not a torn write)
+    was refused by `collect-eval --resume` on every rerun; the node now keeps the journal aside and
+    collects the set again, to the same images."""
+    from alp.reproduce.node import run_node
+
+    d = _node_copy(grid30, tmp_path, "eval/test")
+    clean = {p.name: p.read_bytes() for p in (d / "data" / "rgb").glob("*.png")}
+    (d / "result.json").unlink()
+    status = json.loads((d / "data" / "status.json").read_text())
+    (d / "data" / "status.json").write_text(json.dumps({**status, "complete": False}))
+    (d / "data" / "journal.jsonl").write_text('{"kind": "header"}\n{"kind": "ima\n{"kind": "image"}\n')
+    res, ran = run_node(tmp_path / "cache", str(d.relative_to(tmp_path / "cache")))
+    assert ran and len(res["notes"]) == 1 and "journal.jsonl" in res["notes"][0]
+    assert {p.name: p.read_bytes() for p in (d / "data" / "rgb").glob("*.png")} == clean
+    assert list(d.glob("damaged-*/data/journal.jsonl"))
+
+
+def test_issue30_F6_a_damaged_outputs_record_fails_the_check(grid30, tmp_path):
+    """F6: a torn or edited outputs.json does not let the node be served (it is redone)."""
+    from alp.reproduce.node import served_result
+
+    d = _node_copy(grid30, tmp_path, "policy/random/s0")
+    key = json.loads((d / "node.json").read_text())["key"]
+    assert served_result(d, key)[0] is not None
+    (d / "outputs.json").write_text('{"files": {"policy.json"')
+    assert served_result(d, key) == (None, ("outputs.json", "cannot be read"))
+
+
+def test_issue30_F3_a_lock_left_by_a_killed_process_or_with_a_skewed_clock_does_not_block(grid30, tmp_path):
+    """F3: the node lock is a kernel lock (fcntl), released when its holder dies, SIGKILL included,
+    and blind to file times: a holder killed with -9, then a lock file dated 2100 and 1970, and the
+    node is served at once."""
+    from alp.reproduce.node import run_node
+
+    d = _node_copy(grid30, tmp_path, "policy/random/s0")
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from filelock import FileLock; "
+                               f"FileLock({str(d / '.lock')!r}).acquire(); print('held', flush=True); time.sleep(600)"],
+                              stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "held"
+    holder.kill()
+    holder.wait()
+    for when in (4102444800, 0):  # 2100-01-01, 1970-01-01
+        os.utime(d / ".lock", (when, when))
+        t0 = time.monotonic()
+        res, ran = run_node(tmp_path / "cache", str(d.relative_to(tmp_path / "cache")))
+        assert not ran and res["name"] == "policy/random/s0" and time.monotonic() - t0 < 10
+
+
+def test_issue30_F2_F4_damaged_bookkeeping_and_a_node_folder_removed_while_reproduce_runs(grid30, tmp_path):
+    """F2: a node's node.json and the results' plan.json damaged by hand (a traceback before: JSONDecodeError).
+    F4: a node's whole folder removed after reproduce planned it, before its turn (before: the launcher
+    crashed opening its log). The rerun writes node.json again and redoes the removed node; the report
+    equals the clean one; `--report-only` on a damaged plan.json is one line."""
+    dirs = _copy_cache(grid30, tmp_path / "cache")
+    (dirs["policy/rnd_alp/s0"] / "node.json").write_text('{"name": "pol')
+    for name in ("eval/train", "eval/test", "pretrain/random/s0", "pretrain/rnd_alp/s0"):  # a few cheap nodes first
+        (dirs[name] / "result.json").unlink()
+    (dirs[FT30] / "result.json").unlink()
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(_reproduce_cmd(tmp_path / "cache", tmp_path / "results"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    first = proc.stdout.readline()  # "alp reproduce: 9 nodes, ... to run": planned, node.json files written
+    assert "4 from the cache, 5 to run" in first, first
+    shutil.rmtree(dirs["policy/random/s0"])  # served from the cache in this run's plan...
+    shutil.rmtree(dirs[FT30])  # ...and one still to come (the pretraining nodes run before it)
+    out, err = proc.communicate(timeout=1800)
+    assert proc.returncode == 0 and "Traceback" not in err, first + out + err
+    assert FT30 in _done_lines(out) and (dirs[FT30] / "result.json").is_file()
+    assert json.loads((dirs["policy/rnd_alp/s0"] / "node.json").read_text())["name"] == "policy/rnd_alp/s0"
+    r = _reproduce(tmp_path / "cache", tmp_path / "results")  # the removed, cached-at-planning node: redone
+    assert r.returncode == 0 and set(_done_lines(r.stdout)) == {"policy/random/s0"}, r.stdout + r.stderr
+    assert _numbers30(tmp_path / "results") == grid30["numbers"]
+    (tmp_path / "results" / "plan.json").write_text("[")
+    r = subprocess.run(_alp("reproduce", "--report-only", "--results", str(tmp_path / "results")),
+                       capture_output=True, text=True, env=env)
+    err = [l for l in r.stderr.splitlines() if l.strip()]
+    assert r.returncode == 2 and len(err) == 1 and "plan.json is damaged" in err[0], r.stderr
+
+
+def test_issue30_sigterm_of_reproduce_says_so_and_stops_its_nodes(tmp_path):
+    """Item 7: SIGTERM of `alp reproduce` (mid eval-set collection) exits by the signal, with one line
+    saying what happened and what to do; no engine outlives it."""
+    rec = _harness(_reproduce_cmd(tmp_path / "cache", tmp_path / "results"), engines=1, sig=signal.SIGTERM,
+                   timeout=300)
+    assert rec["rc"] == -signal.SIGTERM and rec["alive"] == [], rec
+    lines = [l for l in rec["stderr"].splitlines() if "SIGTERM" in l]
+    assert len(lines) == 1 and "run the same command again" in lines[0], rec["stderr"]
+
+
+# ----------------------------------------------------------------------------- item 2, 3: the edges
+
+
+def _mount_tmpfs(path: Path, options: str) -> None:
+    if os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root; the simulated case below runs instead")
+    path.mkdir(parents=True, exist_ok=True)
+    r = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True, text=True)
+    if r.returncode:
+        pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
+
+
+@pytest.fixture
+def tmpfs(tmp_path):
+    """``mount(options) -> Path``: a tmpfs mounted for this test (root only), unmounted after it."""
+    mounted = []
+
+    def mount(options: str, name: str = "fs") -> Path:
+        path = tmp_path / name
+        _mount_tmpfs(path, options)
+        mounted.append(path)
+        return path
+
+    yield mount
+    for path in mounted:
+        subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+@pytest.fixture
+def readonly_dir(tmp_path, tmpfs):
+    """An empty folder nobody may write: a read-only tmpfs as root (for whom file modes do not
+    count), a folder of mode 0555 otherwise."""
+    if os.geteuid() == 0:
+        return tmpfs("ro,size=64k", "ro")
+    d = tmp_path / "ro"
+    d.mkdir()
+    d.chmod(0o555)
+    return d
+
+
+@pytest.mark.parametrize("command", ["collect-eval", "pretrain", "finetune", "reproduce-cache", "reproduce-results"])
+def test_issue30_readonly_out_is_one_line_and_leaves_nothing(readonly_dir, eval_set, tmp_path, capsys, command):
+    """Items 3: a read-only --out (collect-eval, pretrain, finetune) or read-only cache or --results
+    (reproduce, checked before anything is written): exit 2, one line naming the path, nothing left."""
+    ro = readonly_dir
+    other = tmp_path / "elsewhere"
+    argv = {
+        "collect-eval": ["collect-eval", "--split", "test", "--out", str(ro / "test"), *SMOKE],
+        "pretrain": ["pretrain", "--config", "random", "--out", str(ro / "run"), *SMOKE],
+        "finetune": ["finetune", "detect", "--data", str(eval_set), "--init", "scratch", "--out", str(ro / "ft"),
+                     *SMOKE, "--no-progress"],
+        "reproduce-cache": ["reproduce", *R_GRID, "--cache", str(ro / "cache"), "--results", str(other), *R_SMALL],
+        "reproduce-results": ["reproduce", *R_GRID, "--cache", str(other), "--results", str(ro / "results"), *R_SMALL],
+    }[command]
+    assert main(argv) == 2
+    _one_line_error(capsys, str(ro))
+    assert list(ro.iterdir()) == [] and not other.exists()
+
+
+def test_issue30_full_disk_collect_eval_is_one_line_then_resumes_after_space_is_freed(tmpfs, eval_set, capsys):
+    """Item 2: collect-eval into a 96 kB tmpfs stops with one line (the file, no space, what to do);
+    the partial dataset is whole; after the tmpfs grows, --resume gives the uninterrupted dataset."""
+    fs = tmpfs("size=96k")
+    args = ["collect-eval", "--split", "test", "--images-per-scene", "3", "--out", str(fs / "test"), *SMOKE,
+            "seed=7", "min_instances=0"]
+    assert main(args) == 2
+    line = _one_line_error(capsys, str(fs / "test"), "no space left", "--resume")
+    assert not list((fs / "test").rglob("*.tmp")), line
+    subprocess.run(["mount", "-o", "remount,size=32m", str(fs)], check=True)
+    assert main([*args, "--resume"]) == 0
+    a = json.loads((fs / "test" / "annotations.json").read_text())
+    b = json.loads((eval_set / "annotations.json").read_text())
+    assert a["images"] == b["images"] and a["annotations"] == b["annotations"]
+    for im in a["images"]:
+        assert (fs / "test" / im["file_name"]).read_bytes() == (eval_set / im["file_name"]).read_bytes()
+
+
+@pytest.mark.parametrize("command", ["pretrain", "finetune"])
+def test_issue30_full_disk_pretrain_and_finetune_fail_in_one_line_and_leave_nothing(tmpfs, eval_set, capsys,
+                                                                                    command):
+    """Item 2: pretrain and finetune into a 400 kB tmpfs: the first checkpoint does not fit (torch's
+    zip writer says "unexpected pos", without errno: now OSError ENOSPC); one line naming it; and
+    nothing in --out, which a rerun without --resume would have refused."""
+    fs = tmpfs("size=400k")
+    out = fs / "run"
+    argv = {"pretrain": ["pretrain", "--config", "rnd_alp", "--out", str(out), *SMOKE, "log.progress=false"],
+            "finetune": ["finetune", "detect", "--data", str(eval_set), "--init", "scratch", "--out", str(out),
+                         *SMOKE, "--no-progress"]}[command]
+    assert main(argv) == 2
+    _one_line_error(capsys, str(out), "no space left")
+    assert list(fs.iterdir()) == []
+
+
+def test_issue30_full_cache_is_refused_before_reproduce_writes_anything(tmpfs, tmp_path, capsys):
+    """Item 3: a full cache is found by reproduce's write check, before the plan or the paper's CSV
+    are copied into --results."""
+    fs = tmpfs("size=4k")
+    fd = os.open(fs / "filler", os.O_WRONLY | os.O_CREAT)
+    try:
+        with pytest.raises(OSError):  # fill the tmpfs
+            while True:
+                os.write(fd, b"\0" * 4096)
+    finally:
+        os.close(fd)
+    assert main(["reproduce", *R_GRID, "--cache", str(fs / "cache"), "--results", str(tmp_path / "r"), *R_SMALL]) == 2
+    _one_line_error(capsys, "--cache", "no space left")
+    assert not (tmp_path / "r").exists() and not (fs / "cache").exists()
+
+
+def test_issue30_enospc_simulated_in_torch_save_is_one_line_and_leaves_nothing(eval_set, tmp_path, capsys,
+                                                                               monkeypatch):
+    """Item 2 without root (SIMULATED ENOSPC): torch.save is made to fail as it does on a full disk (a
+    RuntimeError of its zip writer, message as seen on a full tmpfs) and the file system to report no
+    free block; the fine-tune's first checkpoint write becomes one line, and --out is left empty."""
+    real_save = torch.save
+
+    def full_disk_save(obj, f, *a, **k):
+        real_save(obj, f, *a, **k)
+        os.truncate(f, 534)
+        raise RuntimeError("[enforce fail at inline_container.cc:671] . unexpected pos 576 vs 534")
+
+    class NoSpace:
+        f_bavail, f_frsize = 0, 4096
+
+    monkeypatch.setattr(torch, "save", full_disk_save)
+    monkeypatch.setattr(os, "statvfs", lambda p: NoSpace())
+    out = tmp_path / "run"
+    assert main(["finetune", "detect", "--data", str(eval_set), "--init", "scratch", "--out", str(out), *SMOKE,
+                 "--no-progress"]) == 2
+    _one_line_error(capsys, str(out), "no space left")
+    assert not out.exists()
+
+
+# ----------------------------------------------------------------------------- items 4, 6: fine-tune inputs
+
+
+def test_issue30_finetune_refuses_a_negative_box_width_naming_image_and_annotation(eval_set, tmp_path, capsys):
+    """Item 4: a box of negative width, which `alp check` rejects, stops the fine-tune at its start."""
+    shutil.copytree(eval_set, tmp_path / "ds")
+    p = tmp_path / "ds" / "annotations.json"
+    coco = json.loads(p.read_text())
+    ann = coco["annotations"][0]
+    ann["bbox"][2] = -ann["bbox"][2]
+    p.write_text(json.dumps(coco))
+    image = next(i for i in coco["images"] if i["id"] == ann["image_id"])
+    out = tmp_path / "run"
+    assert main(["finetune", "detect", "--data", str(tmp_path / "ds"), "--init", "scratch", "--out", str(out),
+                 *SMOKE, "--no-progress"]) == 2
+    _one_line_error(capsys, f"annotation id {ann['id']}", str(tmp_path / "ds" / image["file_name"]),
+                    "non-positive width")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("case", ["init of another width", "a fine-tuned model as init", "truncated images"])
+def test_issue30_failed_finetune_starts_leave_nothing(grid30, tiny_detector, eval_set, tmp_path, capsys, case):
+    """Item 6: a --init of the wrong width, a fine-tuned (detection) model as a depth fine-tune's --init,
+    and truncated images: one line each, and no config.yaml or tb/ left in --out."""
+    data = eval_set
+    if case == "truncated images":
+        data = tmp_path / "ds"
+        shutil.copytree(eval_set, data)
+        for png in (data / "rgb").glob("*.png"):
+            os.truncate(png, 100)
+    repr_pt = grid30["dirs"]["pretrain/rnd_alp/s0"] / "run" / "repr.pt"
+    task, init, extra, needle = {
+        "init of another width": ("detect", repr_pt, ["model.width=0.5"], "width"),
+        "a fine-tuned model as init": ("depth", tiny_detector / "model.pt", [], "do not fit"),
+        "truncated images": ("detect", "scratch", [], "truncated"),
+    }[case]
+    out = tmp_path / "run"
+    assert main(["finetune", task, "--data", str(data), "--init", str(init), "--out", str(out), *SMOKE,
+                 "--no-progress", *extra]) == 2
+    _one_line_error(capsys, needle)
+    assert not out.exists()
+
+
+# ----------------------------------------------------------------------------- item 5: scenes
+
+
+def _two_map_pwad(path: Path) -> Path:
+    """A PWAD holding Freedoom 2's MAP01 and MAP02 (omgifol, as map preparation uses)."""
+    import omg
+    import vizdoom
+
+    src = omg.WAD(str(Path(vizdoom.__file__).parent / "freedoom2.wad"))
+    out = omg.WAD()
+    for m in ("MAP01", "MAP02"):
+        out.maps[m] = src.maps[m]
+    out.to_file(str(path))
+    return path
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["collect-eval", "--scenes", "freedoom2:MAP01,MAP01"], "listed twice"),
+    (["collect-eval", "--split", "test", "env.scenes=freedoom2:MAP99"], "MAP99"),
+    (["collect-eval", "--split", "test", "env.scenes=freedoom2:MAP01"], "conflicts with --split test"),
+    (["pretrain", "--config", "random", "--scenes", "MAP01", "env.scenes=[MAP02]"], "conflicts with --scenes"),
+    (["collect-eval", "--scenes", "/nowhere/x.wad"], "/nowhere/x.wad:MAP01"),
+])
+def test_issue30_scene_lists_duplicates_and_conflicting_overrides_are_refused(tmp_path, capsys, args, needle):
+    """Item 5: a map listed twice is refused (the rule, in README and alp/envs/scenes.py), and so is an
+    env.scenes= override naming other maps than --split/--scenes (before: silently ignored, exit 0);
+    a .wad path that does not exist shows the PATH:MAP form."""
+    out = tmp_path / "out"
+    assert main([*args, "--out", str(out), *SMOKE]) == 2
+    _one_line_error(capsys, needle)
+    assert not out.exists()
+
+
+def test_issue30_a_bare_pwad_path_means_all_its_maps(tmp_path):
+    """Item 5: `--scenes /path/x.wad` collects every map of the PWAD (before: read as a map name of
+    freedoom2); and the README's `freedoom1:E1M1,E1M2` names two Freedoom 1 maps (F7: before, E1M2 was
+    looked for in freedoom2 and refused)."""
+    from alp.envs.scenes import resolve_scenes
+
+    wad = _two_map_pwad(tmp_path / "two.wad")
+    assert [s.name for s in resolve_scenes("freedoom1:E1M1,E1M2")] == ["freedoom1:E1M1", "freedoom1:E1M2"]
+    assert main(["collect-eval", "--scenes", str(wad), "--images-per-scene", "1", "--out", str(tmp_path / "ds"),
+                 *SMOKE]) == 0
+    meta = json.loads((tmp_path / "ds" / "metadata.json").read_text())
+    assert [m["scene"] for m in meta] == [f"{wad}:MAP01", f"{wad}:MAP02"]
+
+
+# ----------------------------------------------------------------------------- item 7: messages
+
+
+def test_issue30_nan_stop_names_no_missing_checkpoint_and_leaves_no_dead_run_dir(tmp_path, capsys):
+    """Item 7: ppo.lr=1e10 diverges at the first update: the line names no checkpoint file (none
+    exists) and --out is not left half made (F9: before, it held config.yaml, tb/ and dataset/, so
+    the same command without --resume was refused and with --resume found no checkpoint)."""
+    out = tmp_path / "run"
+    assert main(["pretrain", "--config", "rnd_alp", "--out", str(out), *SMOKE, "log.progress=false",
+                 "ppo.lr=1e10"]) == 3
+    line = [l for l in capsys.readouterr().out.splitlines() if "stopped at update" in l]
+    assert len(line) == 1 and "checkpoint.pt" not in line[0] and "no checkpoint was written" in line[0], line
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("typed, needle", [("env.resolution=0x0", "'0x0'"), ("seed=0x10", "'0x10'")])
+def test_issue30_overrides_are_echoed_as_typed(tmp_path, capsys, typed, needle):
+    """Item 7 (F8): YAML 1.1 reads 0x0 as hexadecimal 0, and the error said "0"; the value typed is kept."""
+    assert main(["pretrain", "--config", "random", "--out", str(tmp_path / "run"), *SMOKE, typed]) == 2
+    _one_line_error(capsys, needle)
+
+
+def test_issue30_F8_yaml_number_forms_keep_what_was_typed():
+    from alp.config import parse_overrides
+
+    got = parse_overrides(["a=0x0", "b=017", "c=1:30", "d=1_000", "e=-5", "f=0", "g=1e-4"])
+    assert got == {"a": "0x0", "b": 17, "c": "1:30", "d": 1000, "e": -5, "f": 0, "g": 1e-4}
+
+
+# ----------------------------------------------------------------------------- further faults
+
+
+def test_issue30_F1_a_truncated_prepared_wad_is_rebuilt_not_a_segfault(tmp_path):
+    """F1: a truncated prepared copy of freedoom2.wad in the cache made every engine fail ("Failed to
+    allocate memory from system heap", SIGSEGV, exit 139) until the cache was deleted by hand. Its
+    recorded size and SHA-1 (older entries: its lump directory) are checked, and it is rebuilt."""
+    cache = tmp_path / "alp_cache"
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "ALP_CACHE": str(cache)}
+    args = ["collect-eval", "--scenes", "MAP07", "--images-per-scene", "1", *SMOKE]
+    warm = subprocess.run(_alp(*args, "--out", str(tmp_path / "warm")), capture_output=True, text=True, env=env,
+                          timeout=600)
+    assert warm.returncode == 0, warm.stderr[-2000:]
+    wad = next((cache / "prepared").glob("freedoom2-*.wad"))
+    whole = wad.read_bytes()
+    os.truncate(wad, len(whole) // 100)
+    r = subprocess.run(_alp(*args, "--out", str(tmp_path / "ds")), capture_output=True, text=True, env=env,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert wad.read_bytes() == whole
+    assert (tmp_path / "ds" / "rgb" / "000000.png").read_bytes() == \
+        (tmp_path / "warm" / "rgb" / "000000.png").read_bytes()

@@ -37,8 +37,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # What continues a command that an OSError (a full disk) stopped half way.
-RESUME_HINTS = {"collect-eval": "then rerun with --resume", "pretrain": "then rerun with --resume",
-                "finetune": "then rerun with --resume", "reproduce": "then rerun the same command"}
+RESUME_HINTS = {"collect-eval": "then rerun, with --resume if --out holds a partial dataset",
+                "pretrain": "then rerun, with --resume if --out holds a checkpoint.pt",
+                "finetune": "then rerun, with --resume if --out holds checkpoints/last.pt",
+                "reproduce": "then rerun the same command (finished nodes are kept)"}
 
 
 def _one_line(e: BaseException) -> str:
@@ -68,8 +70,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:  # a full disk, a read-only or missing path: one line, not a traceback
         from alp.errors import os_error_message
 
-        print(f"alp {args.command}: error: {os_error_message(e, RESUME_HINTS.get(args.command, ''))}",
-              file=sys.stderr)
+        # errno None: re-raised from a DataLoader worker, whose message holds the worker's line
+        line = os_error_message(e, RESUME_HINTS.get(args.command, "")) if e.errno is not None else _one_line(e)
+        print(f"alp {args.command}: error: {line}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"alp {args.command}: interrupted", file=sys.stderr)

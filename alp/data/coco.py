@@ -421,9 +421,14 @@ class CocoWriter:
                                                                    if k not in ("image_id", "file_name")}}
         image = {"id": image_id, "file_name": rgb_rel, "width": w, "height": h, "depth_file": depth_rel}
         line = _dumps({"kind": "image", "image": image, "annotations": anns, "meta": meta_rec})
-        self._journal_f.write(line + "\n")
-        self._journal_f.flush()
-        os.fsync(self._journal_f.fileno())
+        try:
+            self._journal_f.write(line + "\n")
+            self._journal_f.flush()
+            os.fsync(self._journal_f.fileno())
+        except OSError as e:  # a full disk: name the file (a torn line is dropped on resume)
+            if e.filename is None:
+                e.filename = str(self.out_dir / JOURNAL)
+            raise
 
         # Keep the JSON-parsed record, so a resumed run (which reads the journal) builds identical files.
         self._append_record(json.loads(line))
@@ -706,6 +711,8 @@ class CocoDataset(torch.utils.data.Dataset):
             img.load()  # decode now, inside the try: PIL otherwise defers errors to first pixel access
         except FileNotFoundError:
             raise UserError(f"image file {path} is missing") from None
+        except PermissionError:  # not "corrupt": the file may be whole
+            raise UserError(f"image file {path} cannot be read: permission denied") from None
         except (OSError, UnidentifiedImageError, SyntaxError, ValueError) as e:
             raise UserError(f"image file {path} is corrupt or not a PNG: {_one_line(e)}") from None
         if (img.height, img.width) != expect_hw:

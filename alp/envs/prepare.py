@@ -328,6 +328,28 @@ def _atomic_write(path: Path, write) -> None:
         write(str(tmp))
 
 
+def _prepared_whole(path: Path, info: dict) -> bool:
+    """Whether the prepared WAD at ``path`` is the file its ``info`` describes: the recorded
+    size and SHA-1 (older entries: a WAD header and lump directory that fit in the file). A
+    truncated prepared WAD made ViZDoom fail ("Failed to allocate memory from system heap",
+    SIGSEGV) on every run until the cache was deleted by hand; now it is rebuilt."""
+    size = path.stat().st_size
+    if "wad_size" in info:
+        return size == info["wad_size"] and wad_sha1(str(path)) == info["wad_sha1"]
+    import struct
+
+    with open(path, "rb") as f:
+        head = f.read(12)
+        if len(head) < 12:
+            return False
+        magic, n, off = struct.unpack("<4sii", head)
+        if magic not in (b"IWAD", b"PWAD") or n < 0 or off < 12 or off + 16 * n > size:
+            return False
+        f.seek(off)
+        directory = f.read(16 * n)
+    return all(o + ln <= size for o, ln in (struct.unpack_from("<ii", directory, 16 * k) for k in range(n)))
+
+
 @lru_cache(maxsize=None)
 def prepare_wad(wad_path: str, iwad: bool, obstacles: tuple[str, ...] = OBSTACLES) -> tuple[Path, dict]:
     """Prepare every map of a WAD; return (prepared WAD path, {map: info}), cached on disk.
@@ -346,8 +368,10 @@ def prepare_wad(wad_path: str, iwad: bool, obstacles: tuple[str, ...] = OBSTACLE
     out_wad, out_info = prepared_dir() / f"{stem}.wad", prepared_dir() / f"{stem}.json"
     if out_wad.exists() and out_info.exists():
         try:
-            return out_wad, json.loads(out_info.read_text())["maps"]
-        except (OSError, json.JSONDecodeError, KeyError):
+            info = json.loads(out_info.read_text())
+            if _prepared_whole(out_wad, info):
+                return out_wad, info["maps"]
+        except (OSError, json.JSONDecodeError, KeyError, TypeError):
             pass  # a torn cache entry is rebuilt below
     import omg
 
@@ -366,8 +390,9 @@ def prepare_wad(wad_path: str, iwad: bool, obstacles: tuple[str, ...] = OBSTACLE
         if iwad:
             out.udmfmaps[name] = wad.udmfmaps[name]
     _atomic_write(out_wad, out.to_file)
+    # What the prepared file must be to be served again (a truncated one crashed the engine).
     info = {"source": wad_path, "source_sha1": sha, "version": PREPARE_VERSION, "obstacles": list(obstacles),
-            "maps": maps}
+            "wad_size": out_wad.stat().st_size, "wad_sha1": wad_sha1(str(out_wad)), "maps": maps}
     _atomic_write(out_info, lambda p: Path(p).write_text(json.dumps(info)))
     return out_wad, maps
 

@@ -126,7 +126,10 @@ def run_node_process(cache: str, node_dir: str, start: str = "fresh") -> tuple[b
         return True, "", time.time() - t0
     if rc == SERVED:
         return True, SERVED_MSG, time.time() - t0
-    tail = [ln for ln in (d / "log.txt").read_text(errors="replace").splitlines() if ln.strip()][-3:]
+    try:
+        tail = [ln for ln in (d / "log.txt").read_text(errors="replace").splitlines() if ln.strip()][-3:]
+    except OSError as e:  # the node's folder was removed while it ran
+        tail = [f"its log cannot be read ({e.strerror}: {d / 'log.txt'})"]
     return False, f"exit {rc}: " + " | ".join(tail), time.time() - t0
 
 
@@ -148,13 +151,22 @@ def finished(plan: Plan, cache: Path) -> dict[str, bool]:
     return check_cache(plan, cache)[0]
 
 
+def write_node_json(cache: Path, node) -> None:
+    """Make the node's folder and its node.json (again, if it was removed or damaged)."""
+    d = cache / node.dir
+    d.mkdir(parents=True, exist_ok=True)
+    try:
+        same = json.loads((d / "node.json").read_text()) == node.to_json()
+    except (OSError, ValueError):
+        same = False
+    if not same:
+        write_json(node.to_json(), d / "node.json")
+
+
 def _prepare(plan: Plan, cache: Path) -> dict[str, bool]:
     """Write each node's node.json; return which nodes are done already (and their files read back)."""
     for n in plan.nodes.values():
-        d = cache / n.dir
-        d.mkdir(parents=True, exist_ok=True)
-        if not (d / "node.json").is_file() or json.loads((d / "node.json").read_text()) != n.to_json():
-            write_json(n.to_json(), d / "node.json")
+        write_node_json(cache, n)
     done, _ = check_cache(plan, cache)
     for name, ok in done.items():
         if ok:  # one finished before outputs.json existed: record it, now that it read back
@@ -268,6 +280,7 @@ def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summar
             while ready and len(running) < jobs:
                 name = ready.pop(0)
                 node = plan.nodes[name]
+                write_node_json(cache, node)  # its folder may have been removed since the start
                 start = node_start_for(node, node_start)
                 running[pool.submit(run_node_process, str(cache), node.dir, start)] = name
             if not running:

@@ -264,8 +264,33 @@ def _dataset_complete(data: Path) -> bool:
         return False
 
 
+def _partial_dataset_problem(data: Path) -> tuple[str, str] | None:
+    """(file, what is wrong) when a partial dataset cannot be resumed: a status.json or a journal
+    line before the last that does not parse (the last may be torn by a kill: the writer drops it).
+    alp.reproduce may not import alp.data (docs/architecture.md), hence this small mirror of the
+    reader's rule in ``CocoWriter._read_journal``."""
+    try:
+        if (data / "status.json").exists():
+            json.loads((data / "status.json").read_text())
+        if (data / "journal.jsonl").exists():
+            # As CocoWriter reads it: after the last newline a torn write, and the last complete
+            # line may be torn too; any other line must parse.
+            lines = (data / "journal.jsonl").read_bytes().split(b"\n")[:-1]
+            for n, line in enumerate(lines[:-1], 1):
+                try:
+                    json.loads(line)
+                except ValueError:
+                    return "data/journal.jsonl", f"line {n} does not read back"
+    except (OSError, ValueError) as e:
+        return "data/status.json", f"cannot be read ({type(e).__name__})"
+    return None
+
+
 def _run_eval(d: Path, s: dict, notes: list[str]) -> dict:
     data = d / "data"
+    bad = _partial_dataset_problem(data) if data.exists() and not _dataset_complete(data) else None
+    if bad:  # a journal that cannot be resumed: collect again, the damaged one kept aside
+        notes.append(start_over(d, "eval", [bad[0]], f"{bad[0]} {bad[1]}"))
     if not _dataset_complete(data):
         _alp(["collect-eval", "--split", s["split"], "--scale", s["scale"], "--out", str(data),
               *(["--resume"] if data.exists() else []), *s["overrides"]])

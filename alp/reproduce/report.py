@@ -98,22 +98,34 @@ def load_paper(results: Path) -> dict:
     return out
 
 
+def _read_json(path: Path) -> dict | None:
+    """A results file's JSON object, or None if it is absent or damaged."""
+    try:
+        obj = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return obj if isinstance(obj, dict) else None
+
+
 class Results:
     def __init__(self, results: Path):
         self.dir = Path(results)
         if not (self.dir / "plan.json").is_file():
             from alp.errors import UserError
             raise UserError(f"{self.dir} holds no plan.json: run `alp reproduce` first (it writes the results there)")
-        self.plan = json.loads((self.dir / "plan.json").read_text())
+        try:
+            self.plan = json.loads((self.dir / "plan.json").read_text())
+            self.plan["nodes"]
+        except (ValueError, KeyError, TypeError) as e:
+            from alp.errors import UserError
+            raise UserError(f"{self.dir / 'plan.json'} is damaged ({type(e).__name__}); rerun `alp reproduce` "
+                            "without --report-only to write it again") from None
         self.nodes: dict[str, dict] = {}
         for name in self.plan["nodes"]:
-            p = self.dir / "nodes" / f"{flat(name)}.json"
-            if p.is_file():
-                res = json.loads(p.read_text())
-                if res.get("key") == self.plan["nodes"][name]["key"]:
-                    self.nodes[name] = res
-        run = self.dir / "run.json"
-        self.run = json.loads(run.read_text()) if run.is_file() else {}
+            res = _read_json(self.dir / "nodes" / f"{flat(name)}.json")  # a damaged one counts as absent
+            if res and res.get("key") == self.plan["nodes"][name]["key"]:
+                self.nodes[name] = res
+        self.run = _read_json(self.dir / "run.json") or {}
         self.paper = load_paper(self.dir)
 
     def figure(self, name: str, file: str) -> str | None:

@@ -168,7 +168,10 @@ def evaluate_actor(actor_critic, env_cfg: dict | None = None, split: str | list[
     from alp.envs.doom_env import make_env
     from alp.rl.sampler import Actor
 
-    env = make_env({**(env_cfg or {}), "scenes": split, "labels": explorers is not None, "max_steps": max_steps})
+    # The fixed episodes give every start pose, so the run's start redraw (env.start_min_instances,
+    # which needs labels) plays no part here; without labels it would be refused.
+    env = make_env({**(env_cfg or {}), "scenes": split, "labels": explorers is not None, "max_steps": max_steps,
+                    "start_min_instances": 0})
     torch.manual_seed(seed)  # the learned policy's action sampling
     actor = Actor(actor_critic, np.random.default_rng(seed), explorers)  # the rng draws the random policy's actions
     try:
