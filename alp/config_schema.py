@@ -246,6 +246,10 @@ class PPO(Section):
     # Advantages standardised per minibatch, as most PPO implementations do; unset: not (DD-PPO,
     # the original CRL). Optional so that no config's grid cache key moves (issue 11, session 9).
     normalize_advantages: Optional[Bool] = None
+    # Overlapped rollouts (alp.rl.overlap): the envs collect the next rollout while the update runs,
+    # acted by the weights from before it (a policy lag of one update). Unset: off, as the paper ran;
+    # optional so that no config's grid cache key moves.
+    overlap: Optional[Bool] = None
 
 
 class IDM(Section):
@@ -345,6 +349,9 @@ class Explorer(Section):
 
 class Speed(Section):
     legacy_update: Bool
+    # bf16 autocast of the update's backbone and IDM passes where the CPU has AMX or avx512_bf16
+    # (alp.rl.precision; fp32 elsewhere, with a note). Unset: fp32; optional for the cache keys.
+    bf16: Optional[Bool] = None
 
 
 class Collect(Section):

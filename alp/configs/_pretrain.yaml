@@ -34,6 +34,9 @@ ppo:
   max_grad_norm: 0.5
   clip_value_loss: true
   normalize_rewards: rewards  # divide by the running std of: rewards (past rewards, as the paper) | returns (discounted, RND) | centered (rollout mean subtracted first; crl*) | false
+  # overlap: true       # optional (unset: false, as the paper ran): the envs collect the next rollout while the
+                        # update runs in a background thread, acted by the weights from before that update (a
+                        # policy lag of one update; alp/rl/overlap.py, docs/benchmarks.md)
 idm:
   enabled: false
   k: 8                  # actions predicted from k+1 frames
@@ -58,6 +61,8 @@ reward:
 speed:
   legacy_update: false  # true: the update as before issue 10 (inputs prepared in every minibatch, IDM
                         # projection per window position, for-loop Adam), to time old vs new side by side
+  # bf16: true          # optional (unset: false): bf16 autocast of the update's backbone and IDM passes, on CPUs
+                        # with AMX or avx512_bf16 (fp32 elsewhere, with a note; alp/rl/precision.py)
 collect:
   enabled: true
   images_per_scene: 10000  # paper: 10,000 labelled images per train scene... sampled 100 times

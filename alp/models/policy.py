@@ -143,12 +143,21 @@ class ActorCritic(nn.Module):
 
     @torch.no_grad()
     def act(self, feats: torch.Tensor, prev_actions: torch.Tensor, state: torch.Tensor,
-            masks: torch.Tensor, deterministic: bool = False):
-        """One step for N envs: feats ``[N, D]`` -> (action, log_prob, value ``[N]``, state)."""
+            masks: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None):
+        """One step for N envs: feats ``[N, D]`` -> (action, log_prob, value ``[N]``, state).
+
+        ``generator``: draw the actions from it instead of torch's global generator (the acting
+        thread of overlapped rollouts, whose update thread draws from the global one); the same
+        draw as ``Categorical.sample`` for the same generator state."""
         out, state = self.core(feats.unsqueeze(0), prev_actions.unsqueeze(0), state, masks.unsqueeze(0))
         logits, value = self.heads(out[0])
         dist = Categorical(logits=logits)
-        action = logits.argmax(-1) if deterministic else dist.sample()
+        if deterministic:
+            action = logits.argmax(-1)
+        elif generator is not None:
+            action = torch.multinomial(dist.probs, 1, True, generator=generator).squeeze(-1)
+        else:
+            action = dist.sample()
         return action, dist.log_prob(action), value, state
 
     @torch.no_grad()

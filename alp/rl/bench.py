@@ -4,6 +4,9 @@ Runs each method config for a few updates at a scale (default cpu) with collecti
 logging off, drops the first (warm-up) update, and reports steps/s with the time shares
 of env stepping, acting (policy forward), reward computation, the update (PPO + IDM +
 reward model) and collection. Writes ``bench_pretrain.json``, ``.md`` and a bar chart.
+With ``ppo.overlap`` the update (reward, update) runs beside the rollout (env, act), so the
+shares add up to more than 100 %; ``wait`` is the main thread's wait for the update, and
+``other`` is what the main thread's own shares leave.
 """
 from __future__ import annotations
 
@@ -98,9 +101,12 @@ def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
            "arch": cfg["model"]["backbone"]["arch"], "width": cfg["model"]["backbone"]["width"],
            "resolution": cfg["env"]["resolution"], "updates_timed": len(timed), "startup_s": round(startup, 1),
            "steps_per_s": round(steps / total, 1)}
-    for p in PARTS:
-        row[f"share_{p}"] = round(sum(m[f"perf/seconds_{p}"] for m in timed) / total, 3)
-    row["share_other"] = round(1 - sum(row[f"share_{p}"] for p in PARTS), 3)
+    for p in (*PARTS, "wait"):
+        row[f"share_{p}"] = round(sum(m.get(f"perf/seconds_{p}", 0.0) for m in timed) / total, 3)
+    row["overlap"] = bool(cfg["ppo"].get("overlap")) and tr.learner is not None
+    # the main thread's timeline: everything, or with overlap only its own parts (the update runs beside it)
+    main_thread = ("env", "act", "collect", "wait") if row["overlap"] else PARTS
+    row["share_other"] = round(1 - sum(row[f"share_{p}"] for p in main_thread), 3)
     return row
 
 
@@ -130,7 +136,8 @@ def bench_pretrain(args) -> int:
             row = bench_one_process(name, scale, updates, overrides)
             runs[name].append(row)
             print(f"[{r + 1}/{repeats}] {name:>12}: {row['steps_per_s']:7.1f} agent steps/s  " +
-                  "  ".join(f"{p} {row[f'share_{p}']:.0%}" for p in PARTS), flush=True)
+                  "  ".join(f"{p} {row[f'share_{p}']:.0%}" for p in PARTS) +
+                  (f"  wait {row['share_wait']:.0%}" if row["overlap"] else ""), flush=True)
     rows = [_median_row(runs[name]) for name in configs]
     summary: dict = {"rows": rows}
     if reference:
@@ -141,9 +148,19 @@ def bench_pretrain(args) -> int:
         summary["reference"] = {"name": "sample-factory 2.1.1 (doom_basic APPO, 2 workers x 8 envs, cpu)",
                                 "steps_per_s": sf, "steps_per_s_runs": [r["steps_per_s"] for r in ref_runs],
                                 "ppo_sf_over_reference": round(ours / sf, 3)}
-        print(f"ppo_sf / Sample Factory 2.1.1: {ours / sf:.2f}x (medians {ours:.1f} vs {sf:.1f} agent steps/s; "
-              "Sample Factory rounds " + ", ".join(f"{r['steps_per_s']:.0f}" for r in ref_runs) + ")")
-    (out / "bench_pretrain.json").write_text(json.dumps(summary if reference else rows, indent=1))
+        print("Sample Factory 2.1.1 rounds " + ", ".join(f"{r['steps_per_s']:.0f}" for r in ref_runs) +
+              f" (median {sf:.1f} agent steps/s)")
+        for label in (c for c in configs if split_variant(c)[0] == "ppo_sf"):  # ppo_sf and its variants
+            summary["reference"][f"{label}_over_reference"] = _print_ratio(
+                f"{label} / Sample Factory 2.1.1", [x["steps_per_s"] for x in runs[label]],
+                [x["steps_per_s"] for x in ref_runs])
+    for label in configs:  # each variant against its own config, when both ran (e.g. rnd_alp:ppo.overlap=true)
+        base = split_variant(label)[0]
+        if label != base and base in runs:
+            summary.setdefault("variants", {})[label] = _print_ratio(
+                f"{label} / {base}", [x["steps_per_s"] for x in runs[label]], [x["steps_per_s"] for x in runs[base]])
+    (out / "bench_pretrain.json").write_text(json.dumps(summary if reference or "variants" in summary else rows,
+                                                        indent=1))
     lines = ["| config | envs | backbone | steps/s | env | act | reward | update | collect | other |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -154,6 +171,18 @@ def bench_pretrain(args) -> int:
     _figure(rows, out / "bench_pretrain.png")
     print(f"wrote {out / 'bench_pretrain.md'} and {out / 'bench_pretrain.png'}")
     return 0
+
+
+def _print_ratio(what: str, a: list[float], b: list[float]) -> dict:
+    """Print and return the ratio of the medians of ``a`` and ``b`` (steps/s), and round by round
+    (the runs of one round were measured one after the other, under about the same load)."""
+    import statistics
+
+    ratio = statistics.median(a) / statistics.median(b)
+    rounds = [x / y for x, y in zip(a, b)]
+    print(f"{what}: {ratio:.2f}x (medians {statistics.median(a):.1f} vs {statistics.median(b):.1f} agent steps/s; "
+          f"round by round {', '.join(f'{x:.2f}' for x in rounds)})", flush=True)
+    return {"ratio_of_medians": round(ratio, 3), "rounds": [round(x, 3) for x in rounds]}
 
 
 def _median_row(rows: list[dict]) -> dict:

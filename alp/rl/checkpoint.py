@@ -5,7 +5,8 @@ RNG states, the collector's counts, the episode bookkeeping, row 0 of the rollou
 storage, and the actions every env took so far. The simulator is deterministic, so on
 resume the freshly reset envs are stepped through those actions again (the *replay*),
 which brings them back to the state they had; the run then continues exactly as an
-uninterrupted one would.
+uninterrupted one would. With ``ppo.overlap`` a checkpoint also holds the rollout that was
+acted but not yet learned from, whole (``alp.rl.overlap``).
 """
 from __future__ import annotations
 
@@ -81,6 +82,8 @@ def save_checkpoint(tr: Pretrainer) -> None:
         "explorers": sampler.actor.explorers.state_dict() if sampler.actor.explorers is not None else None,
         **tr.episodes.state_dict(),  # last_trajectories, restarts
     }
+    if getattr(tr, "overlap", None) is not None:  # ppo.overlap: the pending rollout, the acting generator
+        ckpt["overlap"] = tr.overlap.state_dict()
     atomic_save(ckpt, checkpoint_path(tr.run_dir, tr.rank))
 
 
@@ -95,6 +98,9 @@ def restore(tr: Pretrainer, ckpt: dict, obs: dict) -> None:
                         f"({first_line(e)})") from None
     if tr.learner is not None:
         tr.learner.load_state_dict(ckpt)
+    overlap = getattr(tr, "overlap", None)
+    if overlap is not None:
+        overlap.sync()  # the acting copy encodes the first frames below
     tr.update, tr.frames = ckpt["update"], ckpt["frames"]
     sampler = tr.sampler
     actions = ckpt["action_log"]
@@ -120,3 +126,5 @@ def restore(tr: Pretrainer, ckpt: dict, obs: dict) -> None:
     explorers = sampler.actor.explorers
     if explorers is not None and ckpt.get("explorers"):  # after the replay, which rebuilt them
         explorers.load_state_dict(ckpt["explorers"])
+    if overlap is not None:
+        overlap.load_state_dict(ckpt["overlap"], tr.storage)

@@ -15,6 +15,7 @@ from alp.rl import distributed as ddp
 from alp.rl.intrinsic import RewardNormalizer, RewardTrainer
 from alp.rl.networks import Networks
 from alp.rl.ppo import PPO
+from alp.rl.precision import autocast_device
 from alp.rl.returns import gae
 from alp.rl.storage import RolloutStorage
 
@@ -24,12 +25,14 @@ class Learner:
         self.cfg, self.nets, self.device = cfg, nets, device
         self.distributed = distributed
         grad_hook = ddp.all_reduce_grads if distributed else None
-        legacy = bool((cfg.get("speed") or {}).get("legacy_update", False))  # issue 10: old path, for benches
+        speed = cfg.get("speed") or {}
+        legacy = bool(speed.get("legacy_update", False))  # issue 10: old path, for benches
         if "idm" in nets.aux_losses:
             nets.aux_losses["idm"].project_frames = not legacy
         self.ppo = PPO.from_config(cfg["ppo"], nets.actor_critic, nets.aux_losses,
                                    {"idm": cfg["idm"]["coef"], "cpc": (cfg.get("contrastive") or {}).get("coef", 1.0)},
-                                   grad_hook, legacy_update=legacy)
+                                   grad_hook, legacy_update=legacy,
+                                   autocast_device=autocast_device(device, bool(speed.get("bf16"))))
         self.reward_trainer = None
         if nets.reward_model is not None:
             r = cfg["reward"]

@@ -8,6 +8,7 @@ and logs everything. The inverse-dynamics loss plugs in this way.
 """
 from __future__ import annotations
 
+import contextlib
 from typing import Callable, Iterable
 
 import torch
@@ -37,8 +38,11 @@ class PPO:
                  epochs: int = 4, num_minibatches: int = 2, value_coef: float = 0.5,
                  entropy_coef: float = 0.01, max_grad_norm: float = 0.5, clip_value_loss: bool = True,
                  grad_hook: Callable[[list[nn.Parameter]], None] | None = None, legacy_update: bool = False,
-                 normalize_advantages: bool = False):
+                 normalize_advantages: bool = False, autocast_device: str | None = None):
         self.actor_critic = actor_critic
+        # speed.bf16 (alp.rl.precision): the backbone's and the auxiliary losses' passes run under
+        # bf16 autocast on this device type; the recurrent core, the heads and PPO's loss stay fp32.
+        self.autocast_device = autocast_device
         # Standardising each minibatch's advantages removes their common offset: with raw
         # advantages, an offset of either sign raises (or lowers) whatever action was sampled,
         # and a positive one lets the most frequent action take over (docs/baselines.md).
@@ -65,12 +69,12 @@ class PPO:
 
     @classmethod
     def from_config(cls, cfg: dict, actor_critic, aux_losses, aux_coefs, grad_hook=None,
-                    legacy_update: bool = False) -> "PPO":
+                    legacy_update: bool = False, autocast_device: str | None = None) -> "PPO":
         ppo = cls(actor_critic, aux_losses, aux_coefs, lr=cfg["lr"], eps=cfg["eps"], epochs=cfg["epochs"],
                   num_minibatches=cfg["num_minibatches"], value_coef=cfg["value_coef"],
                   entropy_coef=cfg["entropy_coef"], max_grad_norm=cfg["max_grad_norm"],
                   clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook, legacy_update=legacy_update,
-                  normalize_advantages=bool(cfg.get("normalize_advantages")))
+                  normalize_advantages=bool(cfg.get("normalize_advantages")), autocast_device=autocast_device)
         ppo.clip0, ppo.lr_anneal, ppo.clip_anneal = cfg["clip"], cfg["lr_anneal"], cfg["clip_anneal"]
         return ppo
 
@@ -88,10 +92,12 @@ class PPO:
     def minibatch_loss(self, batch: dict, clip: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         ac = self.actor_critic
         T1, n = batch["obs"].shape[:2]
-        if "inputs" in batch:  # prepared once per update (see ``update``)
-            feats = ac.encode_inputs(batch["inputs"].flatten(0, 1)).view(T1, n, -1)
-        else:
-            feats = ac.encode(batch["obs"].flatten(0, 1)).view(T1, n, -1)  # [T+1, n, ...] -> [T+1, n, D]
+        with self.low_precision():
+            if "inputs" in batch:  # prepared once per update (see ``update``)
+                feats = ac.encode_inputs(batch["inputs"].flatten(0, 1)).view(T1, n, -1)
+            else:
+                feats = ac.encode(batch["obs"].flatten(0, 1)).view(T1, n, -1)  # [T+1, n, ...] -> [T+1, n, D]
+        feats = feats.float()  # a no-op in fp32
         log_probs, values, entropy = ac.evaluate_actions(
             feats[:-1], batch["prev_actions"][:-1], batch["state"], batch["masks"][:-1], batch["actions"])
         ratio = torch.exp(log_probs - batch["log_probs"])
@@ -112,12 +118,19 @@ class PPO:
                    "ppo/approx_kl": (batch["log_probs"] - log_probs).mean().detach(),
                    "ppo/clip_fraction": ((ratio - 1).abs() > clip).float().mean().detach()}
         for name, aux in self.aux_losses.items():
-            out = aux(batch, feats)
-            loss = loss + self.aux_coefs[name] * out["loss"]
+            with self.low_precision():
+                out = aux(batch, feats)
+            loss = loss + self.aux_coefs[name] * out["loss"].float()
             for k, v in out.items():
                 metrics[f"{name}/{k}"] = v.detach()
         metrics["ppo/total_loss"] = loss.detach()
         return loss, metrics
+
+    def low_precision(self):
+        """bf16 autocast when ``autocast_device`` is set, else nothing."""
+        if self.autocast_device is None:
+            return contextlib.nullcontext()
+        return torch.autocast(self.autocast_device, dtype=torch.bfloat16)
 
     @torch.no_grad()
     def prepare_inputs(self, obs: torch.Tensor, chunk: int = 1024) -> torch.Tensor | None:

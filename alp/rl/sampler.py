@@ -28,11 +28,16 @@ from alp.rl.storage import RolloutStorage
 
 class Actor:
     """Chooses the actions of a batch of envs: a learned ``ActorCritic``, uniform random
-    actions (``rng``), or map explorers (``explorers``, an ``ExplorerPool``)."""
+    actions (``rng``), or map explorers (``explorers``, an ``ExplorerPool``).
+
+    ``generator``: a learned policy samples from it instead of torch's global generator (None:
+    the global one). Overlapped rollouts (``alp.rl.overlap``) give the acting thread its own,
+    so that its draws do not interleave with the update thread's."""
 
     def __init__(self, actor_critic: ActorCritic | None = None, rng: np.random.Generator | None = None,
-                 explorers=None):
+                 explorers=None, generator: torch.Generator | None = None):
         self.actor_critic, self.rng, self.explorers = actor_critic, rng, explorers
+        self.generator = generator
 
     @torch.no_grad()
     def encode(self, rgb: torch.Tensor) -> torch.Tensor | None:
@@ -51,6 +56,8 @@ class Actor:
         if self.actor_critic is None:
             actions = torch.from_numpy(self.rng.integers(NUM_ACTIONS, size=n)).long()
             return actions, torch.full((n,), -math.log(NUM_ACTIONS)), torch.zeros(n), state
+        if self.generator is not None:
+            return self.actor_critic.act(feats, prev_actions, state, masks, generator=self.generator)
         return self.actor_critic.act(feats, prev_actions, state, masks)
 
     def first_inputs(self, n: int, device=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:

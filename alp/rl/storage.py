@@ -66,6 +66,31 @@ class RolloutStorage:
         self.state.copy_(state)
         self.step = 0
 
+    def continue_from(self, prev: "RolloutStorage", state: torch.Tensor) -> None:
+        """Row 0 from ``prev``'s last row and ``state`` as the recurrent state: ``after_update``
+        across two storages (overlapped rollouts fill one while the update reads the other)."""
+        self.obs[0] = prev.obs[-1]
+        self.masks[0] = prev.masks[-1]
+        self.prev_actions[0] = prev.prev_actions[-1]
+        if self.features is not None:
+            self.features[0] = prev.features[-1]
+        self.state.copy_(state)
+        self.step = 0
+
+    BUFFERS = ("obs", "masks", "prev_actions", "values", "features", "actions", "log_probs", "rewards", "dones",
+               "state")
+
+    def full_state_dict(self) -> dict:
+        """Every buffer: a filled rollout that its update has not read yet (overlapped rollouts'
+        checkpoints hold it; ``state_dict`` is the boundary's row 0 alone)."""
+        return {k: None if getattr(self, k) is None else getattr(self, k).clone() for k in self.BUFFERS}
+
+    def load_full_state_dict(self, d: dict) -> None:
+        for k in self.BUFFERS:
+            if d.get(k) is not None and getattr(self, k) is not None:
+                getattr(self, k).copy_(d[k])
+        self.step = 0
+
     def recurrent_minibatches(self, advantages: torch.Tensor, returns: torch.Tensor, num_minibatches: int,
                               generator: torch.Generator | None = None) -> Iterator[dict]:
         """Yield dicts over a random split of the envs; tensors keep ``[T(+1), n, ...]``."""

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from alp.config import save_config
+from alp.errors import UserError
 from alp.data.frame_store import FrameStore
 from alp.envs import make_vector_env
 from alp.envs.scenes import resolve_scenes
@@ -39,6 +40,7 @@ from alp.rl.collector import Collector
 from alp.rl.episodes import EpisodeBook
 from alp.rl.learner import Learner
 from alp.rl.networks import build_networks, export_representation  # noqa: F401
+from alp.rl.overlap import Overlap
 from alp.rl.ppo import NonFiniteLoss
 from alp.rl.runlog import RunLog, draw_trajectories
 from alp.rl.sampler import Actor, Sampler
@@ -56,6 +58,8 @@ class Pretrainer:
         check_pretrain_config(cfg)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
+        if cfg["ppo"].get("overlap") and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+            raise UserError("ppo.overlap=true with DD-PPO (WORLD_SIZE > 1) is not supported; valid: ppo.overlap=false")
         self.dist = ddp.init_from_env(cfg["device"])
         self.rank, self.is_main, self.device = self.dist.rank, self.dist.is_main, self.dist.device
         self.log_enabled = log and self.is_main
@@ -103,7 +107,13 @@ class Pretrainer:
         self.update = 0
         self.frames = 0
         self.episodes = EpisodeBook(self.num_envs)
-        actor = Actor(None if self.learner is None else ac, self.np_rng, explorers)
+        # ppo.overlap: the envs are acted by a copy of the policy while the update runs (alp.rl.overlap);
+        # methods without a learner have nothing to overlap
+        self.overlap = None
+        if self.learner is not None and cfg["ppo"].get("overlap"):
+            self.overlap = Overlap(ac, self.storage, self.learner_threads, int(cfg["seed"]) + 1000 * self.rank + 500009)
+        actor = Actor(None if self.learner is None else (self.overlap.acting if self.overlap else ac), self.np_rng,
+                      explorers, generator=self.overlap.generator if self.overlap else None)
         self.sampler = Sampler(self.envs, actor, self.storage, self.episodes, int(cfg["env_groups"]), self.device)
         self.collector = None
         if cfg["collect"]["enabled"] and self.is_main:
@@ -142,6 +152,8 @@ class Pretrainer:
     # ---- one update -----------------------------------------------------------------
     def train_update(self) -> dict[str, float]:
         """One rollout, its update and (on a collection event) its labelled frames; returns the metrics."""
+        if self.overlap is not None:
+            return self._train_update_overlapped()
         timing = {"env": 0.0, "act": 0.0, "reward": 0.0, "update": 0.0, "collect": 0.0}
         t_start = time.perf_counter()
         collect = self._collects(self.update)
@@ -159,6 +171,10 @@ class Pretrainer:
             metrics["collect/total"] = self.collector.writer.num_written
             timing["collect"] += time.perf_counter() - t0
         self.update += 1
+        return self._finish_metrics(metrics, timing, t_start, self.episodes.pop_finished())
+
+    def _finish_metrics(self, metrics: dict, timing: dict, t_start: float, finished: list[dict]) -> dict[str, float]:
+        """Add the update's timing and ``finished`` episodes to ``metrics``, and log the episodes."""
         self.frames += self.T * self.num_envs * self.dist.world_size
         wall = time.perf_counter() - t_start
         metrics["perf/fps"] = self.T * self.num_envs / wall
@@ -166,7 +182,6 @@ class Pretrainer:
             metrics[f"perf/share_{k}"] = v / wall
             metrics[f"perf/seconds_{k}"] = v
         metrics["perf/seconds_total"] = wall
-        finished = self.episodes.pop_finished()
         if finished:
             metrics["episode/coverage"] = float(np.mean([e["coverage"] for e in finished]))
             metrics["episode/length"] = float(np.mean([e["length"] for e in finished]))
@@ -180,6 +195,74 @@ class Pretrainer:
         """Whether update ``update`` (0-based) saves labelled frames."""
         return self.collector is not None and self.collector.is_event(update)
 
+    def _step_collects(self) -> bool:
+        """Whether the next ``train_update`` saves labelled frames (it is then checkpointed at once)."""
+        if self.overlap is None:
+            return self._collects(self.update)
+        first = self.overlap.pending is None and self._collects(self.update)  # it acts rollout `update` first
+        return first or (self.update + 1 < self.num_updates and self._collects(self.update + 1))
+
+    # ---- one update, overlapped with the next rollout (ppo.overlap; see alp.rl.overlap) ---
+    def _train_update_overlapped(self) -> dict[str, float]:
+        """Update ``self.update`` on the pending rollout in the update thread while the acting copy
+        collects the next rollout (none after the last update); then sync the acting copy."""
+        ov = self.overlap
+        timing = {"env": 0.0, "act": 0.0, "reward": 0.0, "update": 0.0, "collect": 0.0, "wait": 0.0}
+        t_start = time.perf_counter()
+        u = self.update
+        if ov.pending is None:  # the run's first rollout (nothing to learn from yet)
+            self._overlapped_rollout(u, timing)
+            self._next_storage()
+        held, state_after, logs = ov.pending
+        learn_timing = {"reward": 0.0, "update": 0.0}
+        job = ov.submit(self._learn_on, held, state_after, u / self.num_updates, learn_timing)
+        try:
+            ov.pending = None
+            if u + 1 < self.num_updates:
+                self._overlapped_rollout(u + 1, timing)
+        finally:
+            t0 = time.perf_counter()
+            try:
+                metrics = job.result()  # a NonFiniteLoss is raised here
+            finally:
+                timing["wait"] += time.perf_counter() - t0  # the main thread idle, waiting for the update
+        for k, v in learn_timing.items():
+            timing[k] += v
+        t0 = time.perf_counter()
+        ov.sync()  # the next rollout is acted by the weights after this update
+        if ov.pending is not None:
+            self._next_storage()
+        timing["act"] += time.perf_counter() - t0
+        metrics.update(logs["metrics"])
+        self.update += 1
+        return self._finish_metrics(metrics, timing, t_start, logs["episodes"])
+
+    def _learn_on(self, storage: RolloutStorage, state: torch.Tensor, frac: float, timing: dict) -> dict:
+        """The update thread's job: the learner's update on one filled rollout."""
+        self.nets.actor_critic.eval()  # the mode a rollout leaves it in without overlap (the rewards read it)
+        return self.learner.update(storage, state, frac, timing)
+
+    def _overlapped_rollout(self, r: int, timing: dict) -> None:
+        """Rollout ``r`` (0-based) into ``self.storage`` with the acting copy, its labelled frames
+        collected (main thread); it becomes the pending rollout."""
+        collect = self._collects(r)
+        label_frames = self.sampler.rollout(r, collect, timing)
+        logs = {"episodes": self.episodes.pop_finished(), "metrics": {}}
+        if collect:
+            t0 = time.perf_counter()
+            logs["metrics"]["collect/added"] = self.collector.collect(r, label_frames)
+            logs["metrics"]["collect/total"] = self.collector.writer.num_written
+            timing["collect"] += time.perf_counter() - t0
+        self.overlap.pending = (self.storage, self.sampler.rollout_state, logs)
+
+    def _next_storage(self) -> None:
+        """The next rollout goes into the other storage, continuing the pending one (the update
+        that read the other storage has finished)."""
+        held, state_after, _ = self.overlap.pending
+        nxt = self.overlap.other(held)
+        nxt.continue_from(held, state_after)
+        self.storage = self.sampler.storage = nxt
+
     # ---- main loop ------------------------------------------------------------------
     def train(self) -> int:
         """Run until ``num_updates`` (or ``max_updates``, or a stop signal). Returns an exit code:
@@ -190,7 +273,7 @@ class Pretrainer:
         with GracefulStop("update", enabled=self.is_main) as stop:
             try:
                 while self.update < stop_at:
-                    collected = self._collects(self.update)  # a collection is checkpointed at once
+                    collected = self._step_collects()  # a collection is checkpointed at once
                     try:
                         m = self.train_update()
                     except NonFiniteLoss as e:
@@ -237,6 +320,8 @@ class Pretrainer:
 
     def close(self) -> None:
         try:
+            if self.overlap is not None:
+                self.overlap.close()
             self.envs.close()
         finally:
             self.runlog.close()
