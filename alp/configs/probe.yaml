@@ -45,4 +45,4 @@ scales:
     model: {arch: resnet18, width: 0.125}
     features: {size: [15, 20], batch_size: 16, workers: 0}
   paper:
-    data: {max_fit_images: 2000}
+    data: {max_fit_images: 1000}  # ResNet-50 maps of 3584 channels at 12x16: 2.6 GB of features per copy

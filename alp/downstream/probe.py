@@ -215,16 +215,25 @@ def extract(net: nn.Module, dataset: Dataset, cfg: dict, device, *, progress: bo
 
 
 class Standardise:
-    """Per-channel ``(x - mean) / std`` with the fit set's statistics (channel dim 1)."""
+    """Per-channel ``(x - mean) / std`` with the fit set's statistics (channel dim 1). The sums are
+    taken in float64, a few images at a time, so no float64 copy of the fit set is made."""
 
-    def __init__(self, x: torch.Tensor):
+    def __init__(self, x: torch.Tensor, chunk: int = 64):
         dims = [d for d in range(x.dim()) if d != 1]
-        self.mean = x.double().mean(dim=dims)
-        self.std = x.double().std(dim=dims).clamp_min(1e-6)  # a dead channel (all zeros) stays zero
+        total = torch.zeros(x.shape[1], dtype=torch.float64)
+        squares = torch.zeros_like(total)
+        for part in x.split(chunk):
+            part = part.double()
+            total += part.sum(dim=dims)
+            squares += (part * part).sum(dim=dims)
+        n = x.numel() / x.shape[1]
+        self.mean = total / n
+        var = (squares / n - self.mean ** 2).clamp_min(0) * n / max(n - 1, 1)
+        self.std = var.sqrt().clamp_min(1e-6)  # a dead channel (all zeros) stays zero
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         shape = [1, -1] + [1] * (x.dim() - 2)
-        return ((x.double() - self.mean.view(shape)) / self.std.view(shape)).float()
+        return (x.float() - self.mean.float().view(shape)) / self.std.float().view(shape)
 
 
 def _rows(maps: torch.Tensor) -> torch.Tensor:
@@ -232,12 +241,20 @@ def _rows(maps: torch.Tensor) -> torch.Tensor:
     return maps.permute(0, 2, 3, 1).reshape(-1, maps.shape[1])
 
 
-def _normal_equations(x: torch.Tensor, y: torch.Tensor, weight: torch.Tensor) -> tuple:
+def _normal_equations(x: torch.Tensor, y: torch.Tensor, weight: torch.Tensor, chunk: int = 1 << 16) -> tuple:
     """``(A, b, s, total weight)`` of weighted least squares with a bias column: ``A = Xb^T W Xb``,
-    ``b = Xb^T W y``, ``s = y^T W y``; sums, so those of disjoint row sets add up."""
-    xd, yd, wd = x.double(), y.double(), weight.double()
-    xb = torch.cat([xd, torch.ones(len(xd), 1, dtype=xd.dtype)], 1)
-    return xb.T @ (xb * wd[:, None]), xb.T @ (wd * yd), float((wd * yd * yd).sum()), float(wd.sum())
+    ``b = Xb^T W y``, ``s = y^T W y``; sums, so those of disjoint row sets add up. In float64,
+    ``chunk`` rows at a time (no float64 copy of ``x``)."""
+    c = x.shape[1] + 1
+    a, b = torch.zeros(c, c, dtype=torch.float64), torch.zeros(c, dtype=torch.float64)
+    s = t = 0.0
+    for i in range(0, len(x), chunk):
+        xd, yd, wd = x[i:i + chunk].double(), y[i:i + chunk].double(), weight[i:i + chunk].double()
+        xb = torch.cat([xd, torch.ones(len(xd), 1, dtype=xd.dtype)], 1)
+        a += xb.T @ (xb * wd[:, None])
+        b += xb.T @ (wd * yd)
+        s, t = s + float((wd * yd * yd).sum()), t + float(wd.sum())
+    return a, b, s, t
 
 
 def _solve_ridge(a: torch.Tensor, b: torch.Tensor, total: float, ridge: float) -> torch.Tensor:
