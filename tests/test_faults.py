@@ -731,6 +731,25 @@ def test_issue30_F10_finetune_with_a_model_but_unfinished_is_resumed_not_served(
     assert len(calls) == 1 and "--resume" in calls[0]
 
 
+def test_issue30_F10_pretraining_killed_between_repr_and_dataset_close_is_resumed(grid30, tmp_path, monkeypatch):
+    """F10, the pretraining kill point: `Pretrainer.finish` writes repr.pt, then closes the dataset. A
+    node killed between the two held a repr.pt (its "finished" mark) and a partial dataset, and was
+    served with it. Now a node is finished only with a complete dataset too; this one is resumed."""
+    from alp.reproduce import node
+
+    d = _node_copy(grid30, tmp_path, "pretrain/random/s0")
+    (d / "result.json").unlink()
+    status = d / "run" / "dataset" / "status.json"
+    status.write_text(json.dumps({**json.loads(status.read_text()), "complete": False}))
+    calls = _record_alp(monkeypatch)
+    node._run_pretrain(d, json.loads((d / "node.json").read_text())["spec"], [])
+    assert len(calls) == 1 and "--resume" in calls[0]
+    status.write_text(json.dumps({**json.loads(status.read_text()), "complete": True}))
+    calls.clear()
+    node._run_pretrain(d, json.loads((d / "node.json").read_text())["spec"], [])
+    assert calls == []  # finished: repr.pt, a complete dataset, a checkpoint that reads back
+
+
 def test_issue30_unfinished_pretraining_with_an_unreadable_checkpoint_starts_over(grid30, tmp_path, monkeypatch):
     """An unfinished node (no result.json, no repr.pt) whose checkpoint cannot be read: started over
     with one note, the damaged checkpoint kept aside (before: `--resume` failed on every rerun)."""
