@@ -373,7 +373,7 @@ def _run_evaluate(d: Path, s: dict, notes: list[str]) -> dict:
           "--no-progress"])
     rec = json.loads((d / "eval.json").read_text())
     m = rec["metrics"]
-    keep = ("box_ap50", "mask_ap50", "box_ap50_per_category") if s["task"] == "detect" else \
+    keep = ("box_ap50", "mask_ap50", "box_ap50_per_category", "bootstrap") if s["task"] == "detect" else \
         ("rmse", "rmse_mean_baseline")
     out = {"task": s["task"], "split": s["split"], "n_images": rec["n_images"],
            "metrics": {k: m.get(k) for k in keep}, "files": []}
