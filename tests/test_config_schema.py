@@ -51,12 +51,15 @@ def test_values_are_coerced_to_their_key_type():
     # today a k >= num_steps leaves no k+1-frame window in a rollout: the IDM loss is silently 0
     ("rnd_alp", ["idm.k=32"], "idm.k=32; valid: < ppo.num_steps=32 when idm.enabled"),
     ("rnd_alp", ["ppo.num_steps=8", "idm.k=8"], "idm.k=8; valid: < ppo.num_steps=8"),
-    ("rnd_alp", ["env.labels=false"], "collect.enabled=true needs env.labels=true"),
+    # (the smoke scale's start rule also counts labels: it is switched off where labels are)
+    ("rnd_alp", ["env.labels=false", "env.start_min_instances=0"], "collect.enabled=true needs env.labels=true"),
+    ("rnd_alp", ["env.labels=false", "collect.enabled=false"], "env.start_min_instances=1 needs env.labels=true"),
     ("rnd_alp", ["num_envs=4", "env_groups=3", "ppo.num_minibatches=1"],
      "env_groups=3; valid: 1, or a divisor of num_envs=4"),
     ("rnd_alp", ["num_envs=3"], "ppo.num_minibatches=2; valid: a divisor of num_envs=3"),
     ("rnd_alp_cpc", ["ppo.num_minibatches=2"], "contrastive.type=cpc needs >= 2 envs per minibatch"),
-    ("map_explorer", ["env.labels=false", "collect.enabled=false"], "method.policy=map needs env.labels=true"),
+    ("map_explorer", ["env.labels=false", "collect.enabled=false", "env.start_min_instances=0"],
+     "method.policy=map needs env.labels=true"),
     ("rnd_alp", ["env.obs_size=128x72"], "env.obs_size=128x72 needs env.labels=false"),
     ("rnd", ["reward.encoder=policy"], "method.representation=reward needs a reward model with its own backbone"),
     ("rnd_alp", ["method.representation=idm"], "method.representation=idm needs idm.enabled=true and idm.encoder=own"),
@@ -70,7 +73,7 @@ def test_rules_between_keys_are_checked_at_load(name, overrides, expect):
 def test_rules_pass_where_they_should():
     load_config("rnd_alp", "smoke", ["idm.k=31"])                       # k + 1 = 32 frames fit
     load_config("rnd_alp", "smoke", ["idm.enabled=false", "idm.k=64"])  # no IDM, no rule
-    load_config("rnd_alp", "smoke", ["env.labels=false", "collect.enabled=false"])
+    load_config("rnd_alp", "smoke", ["env.labels=false", "collect.enabled=false", "env.start_min_instances=0"])
     load_config("random", "smoke", ["num_envs=3"])                      # no PPO update, no minibatches
     load_config("ppo_sf", "cpu")                                        # obs_size with labels off
 
