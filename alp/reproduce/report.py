@@ -430,25 +430,30 @@ def timing_section(res: Results) -> list[str]:
 
 
 # What each scale's numbers are for, as the report's first lines and ``alp reproduce``'s last ones.
-# ANSWER_SCALE names the scale whose committed report answers the paper's question.
-ANSWER_SCALE = "cpu"
-ANSWER_REPORT = f"docs/results-{ANSWER_SCALE}/report.md"
+# ANSWER_SCALE names the scale whose committed report answers the paper's question; None while
+# docs/calibration.md is still choosing it (issue 28).
+ANSWER_SCALE: str | None = None
+REFERENCE_REPORT = "docs/results-cpu/report.md"  # the committed 3-seed grid until then
 
 
 def scale_note(scale: str) -> str:
     """One paragraph: what a report at ``scale`` can and cannot say, and where the real numbers are."""
+    if ANSWER_SCALE is None:
+        where = ("No scale answers the paper's question on 2 CPU cores yet: `docs/calibration.md` is choosing the "
+                 f"recipe. The committed 3-seed cpu grid, `{REFERENCE_REPORT}` in the source tree, is the reference "
+                 "so far; its detectors sit at 2-4 AP50, too low to tell the representations apart.")
+    else:
+        where = (f"The numbers that answer the paper's question are the {ANSWER_SCALE} scale's committed report, "
+                 f"`docs/results-{ANSWER_SCALE}/report.md` in the source tree.")
     if scale == "smoke":
         return ("**The smoke scale is a pipeline check, not a result.** Every node ran (evaluation sets, 512-frame "
                 "pretraining runs, 30-step fine-tunes of tiny models, evaluations), so the code path works end to "
-                "end; detectors this small and this short score near 0 on held-out images, by design. The "
-                "*Pipeline check* table is the exception: a detector fine-tuned longer on one run's few labelled "
-                "images and scored on those same images, which must be well above 0 if Stage 2 learns at all. "
-                f"The numbers that answer the paper's question are the {ANSWER_SCALE} scale's committed report, "
-                f"`{ANSWER_REPORT}` in the source tree.")
+                "end; detectors this small and this short score near 0 on held-out images, by design. The CHECK "
+                "table is the exception: a detector fine-tuned longer on one run's few labelled images and scored "
+                "on those same images, which must be well above 0 if Stage 2 learns at all. " + where)
     if scale == ANSWER_SCALE:
-        return (f"The {scale} scale is the one sized to answer the paper's question on 2 CPU cores "
-                "(README, docs/calibration.md).")
-    return f"The scale that answers the paper's question on 2 CPU cores is {ANSWER_SCALE}: `{ANSWER_REPORT}`."
+        return f"The {scale} scale is the one sized to answer the paper's question on 2 CPU cores (docs/calibration.md)."
+    return where
 
 
 def build_report(results: Path) -> tuple[Path, Path]:
