@@ -127,10 +127,10 @@ def run_point(name: str, a) -> dict:
            "batch_size": model_cfg["train"]["batch_size"], "width": model_cfg["model"]["width"],
            "val_curve": val_curve(out), "config": model_cfg, "code_version": code_version(),
            "finished": time.strftime("%Y-%m-%d %H:%M:%S"), "wall_s_this_attempt": round(time.time() - t0, 1)}
-    keep = ("box_ap50", "mask_ap50", "rmse", "rmse_mean_baseline", "n_images", "box_ap50_per_category")
+    keep = ("box_ap50", "mask_ap50", "rmse", "rmse_mean_baseline", "n_images", "box_ap50_per_category", "bootstrap")
     for split, m in evals.items():
         rec[split] = {k: m[k] for k in keep if k in m}
-    atomic_write_json(rec, res_path)
+    atomic_write_json(res_path, rec, default=str)
     return rec
 
 

@@ -387,4 +387,19 @@ def test_report_of_the_published_cpu_seeds_pairs_each_comparison_and_draws_it(tm
     assert text.count("paired over 3 seeds") >= 12  # T1 alone has 2 comparisons x 6 columns
     for tid in ("T1", "T3", "T4"):
         assert f"(figures/compare-{tid}.png)" in text and (res / "figures" / f"compare-{tid}.png").stat().st_size > 0
-    assert "sized to answer the paper's question" in text.splitlines()[2]
+    assert "answers the paper's question" in text.splitlines()[2] and "docs/calibration.md" in text.splitlines()[2]
+
+
+def test_smoke_report_says_what_the_scale_is_for_and_its_check_has_learned(tmp_path):
+    """The main job's report (issue 29): its first lines say the smoke scale is a pipeline check,
+    and the CHECK table's detector (300 steps on one run's smoke images, scored on them) is well
+    above 0. Measured: fit box AP50 31.5, mask 23.4 (2026-12-20); the smoke data hold an object in
+    every image by construction, and the fine-tune is seeded."""
+    r = _alp("--scale", "smoke", "--only", "CHECK", "--cache", str(tmp_path / "cache"), "--results",
+             str(tmp_path / "results"))
+    assert "pipeline check" in r.stdout.splitlines()[-1]  # the command's last line says it too
+    lines = (tmp_path / "results" / "report.md").read_text().splitlines()
+    assert lines[2].startswith("**The smoke scale is a pipeline check, not a result.**")
+    row = next(ln for ln in lines if ln.startswith("| From Scratch |"))
+    box, mask = (float(c.split()[0]) for c in row.split("|")[2:4])  # "31.5 [24.1, 46.5]": mean [95 % interval]
+    assert box > 10 and mask > 5, row
