@@ -111,8 +111,11 @@ def test_coverage_beats_random_on_fixed_episodes(tmp_path):
 
 
 def test_pretrain_collects_a_dataset_and_resumes_exactly(tmp_path):
+    # Uniform picks (collect.min_instances=0) from whole-run episodes (env.max_steps=512: each env stays
+    # on its scene), so the quota of 2 scenes x 2 images is met whatever the frames hold
     over = ["log.progress=false", "total_frames=256", "log.checkpoint_every=100", "collect.images_per_scene=2",
-            "collect.events=2", "env.scenes=[freedoom2:MAP01,freedoom2:MAP03]"]
+            "collect.events=2", "collect.min_instances=0", "env.max_steps=512",
+            "env.scenes=[freedoom2:MAP01,freedoom2:MAP03]"]
     _, full = pretrain(load_config("map_explorer", "smoke", over), tmp_path / "full", log=False)
     assert (tmp_path / "full" / "dataset" / "annotations.json").exists()
     assert not (tmp_path / "full" / "repr.pt").exists()  # no representation is learned
