@@ -7,7 +7,8 @@ env_groups: 1           # 2: step half the envs while the policy acts for the ot
                         # double-buffered sampling); 1: act for all, then step all
 total_frames: 8000000   # agent steps over all ranks (paper: 8M)
 torch_threads: 1         # more threads thrash when the cores are shared
-learner_threads: 0       # torch threads for the update, while the envs wait (0: as torch_threads)
+learner_threads: 0       # torch threads for the update, while the envs wait (0: as torch_threads; with
+                         # ppo.overlap the envs do not wait and the update runs on torch_threads)
 device: auto            # auto | cpu | cuda
 model:
   backbone: {arch: resnet50, width: 1.0, norm: bn, input_pool: true}

@@ -108,10 +108,13 @@ class Pretrainer:
         self.frames = 0
         self.episodes = EpisodeBook(self.num_envs)
         # ppo.overlap: the envs are acted by a copy of the policy while the update runs (alp.rl.overlap);
-        # methods without a learner have nothing to overlap
+        # methods without a learner have nothing to overlap. The envs then never wait for the update,
+        # so it runs on torch_threads, not on the cores that learner_threads lends it while they wait
+        # (measured: 2 threads beside the acting thread were no faster for rnd_alp, and slowed ppo_sf's
+        # acting, docs/benchmarks.md)
         self.overlap = None
         if self.learner is not None and cfg["ppo"].get("overlap"):
-            self.overlap = Overlap(ac, self.storage, self.learner_threads, int(cfg["seed"]) + 1000 * self.rank + 500009)
+            self.overlap = Overlap(ac, self.storage, self.act_threads, int(cfg["seed"]) + 1000 * self.rank + 500009)
         actor = Actor(None if self.learner is None else (self.overlap.acting if self.overlap else ac), self.np_rng,
                       explorers, generator=self.overlap.generator if self.overlap else None)
         self.sampler = Sampler(self.envs, actor, self.storage, self.episodes, int(cfg["env_groups"]), self.device)
