@@ -15,9 +15,7 @@ libc = ctypes.CDLL("libc.so.6"); libc.mallinfo2.restype = MallInfo2
 before = libc.mallinfo2().hblkhd
 x = torch.ones(25_000_000)            # 100 MB, above glibc's largest mmap threshold (32 MiB)
 during = libc.mallinfo2().hblkhd
-s = float(x.sum()); del x
-y = torch.ones(25_000_000)            # the second one reuses the first one's pages
-print(a._state, during - before, s, float(y.sum()))
+print(a._state, during - before)
 """
 
 
@@ -31,11 +29,11 @@ def probe(value: str | None) -> list[str]:
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="mallopt is glibc's")
 def test_large_tensors_come_from_the_heap_unless_alp_malloc_is_default():
-    state, mapped, s1, s2, err = probe(None)
-    assert state == "reuse" and int(mapped) == 0 and float(s1) == float(s2) == 25_000_000.0 and err == ""
-    state, mapped, s1, s2, err = probe("default")  # glibc's own: the 100 MB block is its own mapping
-    assert state == "default" and int(mapped) >= 100_000_000 and float(s1) == 25_000_000.0
-    state, mapped, *_, err = probe("Bogus")
+    state, mapped, err = probe(None)  # alp's: the 100 MB block comes from the heap, no mapping of its own
+    assert state == "reuse" and int(mapped) == 0 and err == ""
+    state, mapped, err = probe("default")  # glibc's own: the 100 MB block is its own mapping
+    assert state == "default" and int(mapped) >= 100_000_000 and err == ""
+    state, mapped, err = probe("Bogus")
     assert state == "default" and int(mapped) >= 100_000_000
     assert err == "alp: ALP_MALLOC='Bogus' ignored (glibc's settings kept); valid: reuse (alp's default) or default"
 

@@ -71,11 +71,19 @@ def test_rules_between_keys_are_checked_at_load(name, overrides, expect):
 
 
 def test_rules_pass_where_they_should():
-    load_config("rnd_alp", "smoke", ["idm.k=31"])                       # k + 1 = 32 frames fit
-    load_config("rnd_alp", "smoke", ["idm.enabled=false", "idm.k=64"])  # no IDM, no rule
-    load_config("rnd_alp", "smoke", ["env.labels=false", "collect.enabled=false", "env.start_min_instances=0"])
-    load_config("random", "smoke", ["num_envs=3"])                      # no PPO update, no minibatches
-    load_config("ppo_sf", "cpu")                                        # obs_size with labels off
+    """Each case sits at a rule's edge, and loads with the values asked for (not silently changed)."""
+    cfg = load_config("rnd_alp", "smoke", ["idm.k=31"])                      # k + 1 = 32 frames fit
+    assert cfg["idm"]["k"] + 1 == cfg["ppo"]["num_steps"] == 32
+    with pytest.raises(ConfigError, match="idm.k=32"):                          # one more does not
+        load_config("rnd_alp", "smoke", ["idm.k=32"])
+    cfg = load_config("rnd_alp", "smoke", ["idm.enabled=false", "idm.k=64"])  # no IDM, no rule
+    assert cfg["idm"]["enabled"] is False and cfg["idm"]["k"] == 64
+    cfg = load_config("rnd_alp", "smoke", ["env.labels=false", "collect.enabled=false", "env.start_min_instances=0"])
+    assert (cfg["env"]["labels"], cfg["collect"]["enabled"], cfg["env"]["start_min_instances"]) == (False, False, 0)
+    cfg = load_config("random", "smoke", ["num_envs=3"])                     # no PPO update, no minibatches
+    assert cfg["num_envs"] == 3 and 3 % cfg["ppo"]["num_minibatches"] != 0
+    cfg = load_config("ppo_sf", "cpu")                                       # obs_size with labels off
+    assert cfg["env"]["obs_size"] and cfg["env"]["labels"] is False
 
 
 def test_unknown_key_in_a_childs_own_section_is_refused(tmp_path):

@@ -1,4 +1,5 @@
 """Stage 2: backbone init, the training loop's guarantees, bad inputs, and learning on real frames."""
+import itertools
 import json
 import math
 import warnings
@@ -147,22 +148,27 @@ def _toy_fit(run_dir, *, max_steps, nan_at=None, resume=False, ckpt_every=2):
     tcfg = {"max_steps": max_steps, "warmup_steps": 0, "warmup_factor": 1.0, "schedule": "constant"}
     sched = engine.build_scheduler(opt, tcfg)
     x = torch.randn(8, 3)
-    calls = {"n": 0}
+    calls = {"n": 0, "seen": []}
 
     def loss_fn(m, batch):
         calls["n"] += 1
-        loss = ((m(x) - 1) ** 2).mean()
+        calls["seen"].append(batch["id"])
+        loss = ((m(batch["x"]) - 1) ** 2).mean()
         if nan_at is not None and calls["n"] == nan_at:
             loss = loss * float("nan")
         return {"loss": loss, "n_images": 8}
 
     def batches(epoch, skip=0):
-        while True:
-            yield epoch, None
+        """Epochs of 3 batches, each its own data (seeded by its place), honouring ``skip``."""
+        for e in itertools.count(epoch):
+            for i in range(skip if e == epoch else 0, 3):
+                g = torch.Generator().manual_seed(100 * e + i)
+                yield e, {"id": (e, i), "x": torch.randn(8, 3, generator=g)}
 
     res = engine.fit(model, opt, sched, loss_fn, batches, run_dir=run_dir, config={"task": "toy"},
                      max_steps=max_steps, device=CPU, ckpt_every=ckpt_every, resume=resume, progress=False,
                      validate_fn=lambda m: {"score": -float(((m(x) - 1) ** 2).mean())})
+    res["seen"] = calls["seen"]
     return res, model
 
 
@@ -181,8 +187,10 @@ def test_resume_continues_from_checkpoint(tmp_path):
     _toy_fit(tmp_path / "b", max_steps=4)
     res, m_res = _toy_fit(tmp_path / "b", max_steps=6, resume=True)
     assert res["step"] == 6 and full["step"] == 6
-    # the same data every step, so resuming from step 4 ends where the straight run does
-    assert torch.allclose(m_full.weight, m_res.weight) and torch.allclose(m_full.bias, m_res.bias)
+    # step 4 is mid-epoch (epoch 1, batch 0 used): the resume skips that batch and goes on with the
+    # straight run's batches 5 and 6, so it ends on the same weights
+    assert full["seen"] == [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2)] and res["seen"] == full["seen"][4:]
+    assert torch.equal(m_full.weight, m_res.weight) and torch.equal(m_full.bias, m_res.bias)
     saved = torch.load(tmp_path / "b" / "model.pt", weights_only=True)
     assert saved["step"] == 6 and saved["config"] == {"task": "toy"}
     with pytest.raises(UserError, match="does not exist"):

@@ -45,8 +45,23 @@ def test_fixed_episodes_are_reproducible_and_pair_up(smoke_run):
     # same scenes and starts: the first pose of each path is the same for both policies
     for sa, ss in zip(a["trajectories"].values(), start["trajectories"].values()):
         assert all((x[0] == y[0]).all() for x, y in zip(sa, ss))
-    p = paired(a, a)
-    assert p["pairs"] == 4 and p["mean_diff"] == 0.0
+    p = paired(a, start)  # every episode pairs with the start policy's (same scene, index, start)
+    assert p["pairs"] == 4 and 0 <= p["a_better"] <= 4
+    diffs = [x["coverage"] - y["coverage"] for x, y in zip(a["episodes"], start["episodes"])]
+    assert p["mean_diff"] == pytest.approx(sum(diffs) / 4)
+
+
+def test_paired_known_answer():
+    """Pairs by (scene, index, start), whatever the order; an episode the other lacks is left out."""
+    a = {"episodes": [{"scene": "m1", "index": 0, "start": [1, 2], "coverage": 0.5},
+                      {"scene": "m1", "index": 1, "start": [3, 4], "coverage": 0.3},
+                      {"scene": "m2", "index": 0, "start": [5, 6], "coverage": 0.9}]}
+    b = {"episodes": [{"scene": "m1", "index": 1, "start": [3, 4], "coverage": 0.4},
+                      {"scene": "m1", "index": 0, "start": [1, 2], "coverage": 0.2},
+                      {"scene": "m2", "index": 0, "start": [7, 7], "coverage": 0.1}]}  # other start
+    p = paired(a, b)
+    assert p["pairs"] == 2 and p["a_better"] == 1
+    assert p["mean_diff"] == pytest.approx(0.1) and p["se"] == pytest.approx(0.2)  # diffs 0.3, -0.1
 
 
 def test_bad_run_dir_is_a_one_line_error(tmp_path):

@@ -68,7 +68,8 @@ def test_a_kept_goal_search_stops_early_and_acts_as_the_full_search(env_factory)
     gives the full search's action at every step (and keeps goals on most of them)."""
     env = env_factory(scenes="freedoom2:MAP01")
     obs, info = env.reset(seed=5)
-    assert info["depth"] is not None
+    depth = info["depth"]  # what the explorer projects: metres per pixel of the frame (0 = invalid)
+    assert depth.dtype == np.float32 and depth.shape == obs["rgb"].shape[:2] and (depth > 0).mean() > 0.5
     fast, full = FrontierExplorer(), FullSearchExplorer()
     early = []
     stopped = FrontierExplorer._search

@@ -157,17 +157,18 @@ def _last_run(cache: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory):
-    """The T3 grid run once, uninterrupted: (cache, results, seconds)."""
+    """The T3 grid run once, uninterrupted: (cache, results, the command's output)."""
     base = tmp_path_factory.mktemp("grid")
     cache, results = base / "cache", base / "results"
-    t0 = time.time()
     r = _alp(*GRID, "--cache", str(cache), "--results", str(results), *SMALL)
     assert "Report: " in r.stdout
-    return cache, results, time.time() - t0
+    return cache, results, r.stdout + r.stderr
 
 
 def test_grid_runs_then_is_served_from_the_cache(grid):
     cache, results, first = grid
+    n = len(T3_NODES)
+    assert f"{n} nodes, 0 from the cache, {n} to run" in first
     run = _last_run(cache)
     assert set(run["executed"]) == T3_NODES and not run["failed"] and not run["cached"]
     report = (results / "report.md").read_text()
@@ -177,12 +178,10 @@ def test_grid_runs_then_is_served_from_the_cache(grid):
     assert (results / "figures" / "policy__rnd_alp__s0-policy.png").is_file()
     assert (results / "report.html").read_text().count("<table>") >= 2
 
-    t0 = time.time()
-    _alp(*GRID, "--cache", str(cache), "--results", str(results), *SMALL)
-    again = time.time() - t0
+    r = _alp(*GRID, "--cache", str(cache), "--results", str(results), *SMALL)
     run = _last_run(cache)
     assert run["executed"] == [] and set(run["cached"]) == T3_NODES
-    assert again < 60 and again < first / 3, (again, first)  # seconds (about 3 s on an idle machine)
+    assert f"{n} nodes, {n} from the cache, 0 to run" in r.stdout + r.stderr  # the count, not a wall time
     # --report-only rebuilds the same report from the results dir alone.
     before = (results / "report.md").read_text()
     (results / "report.md").unlink()

@@ -102,17 +102,39 @@ def test_recurrent_state_is_reset_at_episode_starts(core, layers):
     state = torch.randn(N, layers, 8)
     masks = torch.ones(T, N)
     masks[3, 1] = 0.0  # env 1 starts a new episode at t=3
-    out, _ = ac.core(feats, prev, state, masks)
+    out, _ = ac.unroll(feats, prev, state, masks)
     # env 1 from t=3 must equal a fresh run from zero state on its frames 3..5
-    fresh, _ = ac.core(feats[3:, 1:], prev[3:, 1:], torch.zeros(1, layers, 8), torch.ones(3, 1))
+    fresh, _ = ac.unroll(feats[3:, 1:], prev[3:, 1:], torch.zeros(1, layers, 8), torch.ones(3, 1))
     assert torch.allclose(out[3:, 1:], fresh, atol=1e-6)
     # env 0 (no reset) equals one step at a time
     step_out, st = [], state[:1]
     for t in range(T):
-        o, st = ac.core(feats[t:t + 1, :1], prev[t:t + 1, :1], st, torch.ones(1, 1))
+        o, st = ac.unroll(feats[t:t + 1, :1], prev[t:t + 1, :1], st, torch.ones(1, 1))
         step_out.append(o)
     assert torch.allclose(out[:, :1], torch.cat(step_out), atol=1e-6)
 
+
+
+@pytest.mark.parametrize("core", ["lstm", "gru"])
+def test_checkpoints_that_call_the_core_lstm_still_load(core):
+    """The core was ``self.lstm`` for either core type; a state dict saved then loads strictly."""
+    from alp.models.policy import ActorCritic
+    import torch.nn as nn
+
+    class Feat(nn.Module):
+        features_dim = 4
+
+    torch.manual_seed(0)
+    saved = ActorCritic(Feat(), hidden_size=8, action_embed_dim=2, core=core).state_dict()
+    old = {k.replace("core.", "lstm.", 1) if k.startswith("core.") else k: v for k, v in saved.items()}
+    assert any(k.startswith("lstm.") for k in old) and not any(k.startswith("core.") for k in old)
+    torch.manual_seed(1)
+    ac = ActorCritic(Feat(), hidden_size=8, action_embed_dim=2, core=core)
+    assert not torch.equal(ac.core.weight_ih_l0, saved["core.weight_ih_l0"])
+    ac.load_state_dict(old)  # strict
+    assert list(ac.state_dict()) == list(saved) and all(torch.equal(ac.state_dict()[k], saved[k]) for k in saved)
+    with pytest.raises(RuntimeError, match="Unexpected key"):
+        ac.load_state_dict({**old, "lstm.bogus": torch.zeros(1)})
 
 def test_reward_normalizer_modes_known_answers():
     import torch

@@ -80,14 +80,22 @@ class ActorCritic(nn.Module):
         self.prev_action_embed = nn.Embedding(num_actions + 1, action_embed_dim)
         rnn, self.state_layers = self.CORES[core]
         self.core_type = core
-        # the attribute keeps its name for either core so LSTM checkpoints load unchanged
-        self.lstm = rnn(backbone.features_dim + action_embed_dim, hidden_size)
+        # registered where ``self.lstm`` was (same parameter order); checkpoints that name it
+        # ``lstm.*`` (before the rename) load through ``_load_from_state_dict``
+        self.core = rnn(backbone.features_dim + action_embed_dim, hidden_size)
         self.actor = nn.Linear(hidden_size, num_actions)
         self.critic = nn.Linear(hidden_size, 1)
         nn.init.orthogonal_(self.actor.weight, gain=0.01)
         nn.init.zeros_(self.actor.bias)
         nn.init.orthogonal_(self.critic.weight)
         nn.init.zeros_(self.critic.bias)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        """Checkpoints written before the core was renamed call it ``lstm`` (for either core)."""
+        old = prefix + "lstm."
+        for k in [k for k in state_dict if k.startswith(old)]:
+            state_dict[prefix + "core." + k[len(old):]] = state_dict.pop(k)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def initial_state(self, num_envs: int, device=None) -> torch.Tensor:
         """Zero recurrent state ``[N, L, hidden]`` (L = 2: h and c stacked; L = 1 for the GRU)."""
@@ -108,7 +116,7 @@ class ActorCritic(nn.Module):
         """Prepared inputs ``[B, 3, h, w]`` -> features ``[B, D]``: ``encode`` without its input stage."""
         return encode_inputs(self.backbone, x)
 
-    def core(self, feats: torch.Tensor, prev_actions: torch.Tensor, state: torch.Tensor,
+    def unroll(self, feats: torch.Tensor, prev_actions: torch.Tensor, state: torch.Tensor,
              masks: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Run the recurrent core over a sequence.
 
@@ -130,10 +138,10 @@ class ActorCritic(nn.Module):
                 continue
             hs = hs * masks[t].view(1, -1, 1)
             if self.state_layers == 2:
-                out, (h, c) = self.lstm(x[t:end], (hs[0:1].contiguous(), hs[1:2].contiguous()))
+                out, (h, c) = self.core(x[t:end], (hs[0:1].contiguous(), hs[1:2].contiguous()))
                 hs = torch.cat([h, c])
             else:
-                out, hs = self.lstm(x[t:end], hs)
+                out, hs = self.core(x[t:end], hs)
             outs.append(out)
             t = end
         return torch.cat(outs), hs.transpose(0, 1)
@@ -149,7 +157,7 @@ class ActorCritic(nn.Module):
         ``generator``: draw the actions from it instead of torch's global generator (the acting
         thread of overlapped rollouts, whose update thread draws from the global one); the same
         draw as ``Categorical.sample`` for the same generator state."""
-        out, state = self.core(feats.unsqueeze(0), prev_actions.unsqueeze(0), state, masks.unsqueeze(0))
+        out, state = self.unroll(feats.unsqueeze(0), prev_actions.unsqueeze(0), state, masks.unsqueeze(0))
         logits, value = self.heads(out[0])
         dist = Categorical(logits=logits)
         if deterministic:
@@ -162,13 +170,13 @@ class ActorCritic(nn.Module):
 
     @torch.no_grad()
     def value(self, feats, prev_actions, state, masks) -> torch.Tensor:
-        out, _ = self.core(feats.unsqueeze(0), prev_actions.unsqueeze(0), state, masks.unsqueeze(0))
+        out, _ = self.unroll(feats.unsqueeze(0), prev_actions.unsqueeze(0), state, masks.unsqueeze(0))
         return self.heads(out[0])[1]
 
     def evaluate_actions(self, feats: torch.Tensor, prev_actions: torch.Tensor, state: torch.Tensor,
                          masks: torch.Tensor, actions: torch.Tensor):
         """Sequence features ``[T, N, D]`` -> log_prob, value, entropy, each ``[T, N]``."""
-        out, _ = self.core(feats, prev_actions, state, masks)
+        out, _ = self.unroll(feats, prev_actions, state, masks)
         logits, value = self.heads(out)
         dist = Categorical(logits=logits)
         return dist.log_prob(actions), value, dist.entropy()
