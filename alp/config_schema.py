@@ -348,10 +348,21 @@ class Explorer(Section):
 
 
 class Speed(Section):
-    legacy_update: Bool
     # bf16 autocast of the update's backbone and IDM passes where the CPU has AMX or avx512_bf16
     # (alp.rl.precision; fp32 elsewhere, with a note). Unset: fp32; optional for the cache keys.
     bf16: Optional[Bool] = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _removed(cls, data):
+        """``speed.legacy_update`` (the update as before issue 10) was removed in issue 31; the
+        ``false`` that every run's saved config.yaml holds until then still loads, and is dropped."""
+        if isinstance(data, dict) and "legacy_update" in data:
+            if _check_bool(data["legacy_update"]):
+                raise _rule("speed.legacy_update=true: the update as before issue 10 was removed (issue 31); "
+                            "valid: false or unset")
+            data = {k: v for k, v in data.items() if k != "legacy_update"}
+        return data
 
 
 class Collect(Section):

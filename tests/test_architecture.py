@@ -28,8 +28,9 @@ ALLOWED: dict[str, set[str]] = {
     "rl": GROUND | {"config", "envs", "data", "eval", "explore", "models"},
     "ssl": GROUND | {"config", "models", "rl", "downstream"},
     "reproduce": GROUND | {"config", "rl"},
+    "bench": GROUND | {"config", "envs", "rl"},  # measurement, apart from the library
     "cli": {"errors", "protocol", "fileio", "provenance", "signals", "config", "envs", "models", "data", "eval", "explore",
-            "downstream", "rl", "ssl", "reproduce"},
+            "downstream", "rl", "ssl", "reproduce", "bench"},
 }
 # The one module outside alp.cli that may import it: a reproduce node runs the `alp`
 # commands of its step in-process (alp.reproduce.node._alp), as a user would type them.

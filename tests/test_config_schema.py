@@ -93,6 +93,16 @@ def test_unknown_key_in_a_childs_own_section_is_refused(tmp_path):
     assert "unknown config key 'reward.tempreature'" in msg and "temperature" in msg and "\n" not in msg
 
 
+def test_a_saved_config_with_the_removed_legacy_update_still_loads():
+    """Every run's config.yaml until issue 31 holds ``speed.legacy_update: false``: it loads, without it."""
+    cfg = load_config("rnd_alp", "smoke")
+    assert "legacy_update" not in cfg["speed"]
+    saved = {**cfg, "speed": {**cfg["speed"], "legacy_update": False}}
+    assert check_config(saved) == cfg
+    msg = str(pytest.raises(ConfigError, check_config, {**cfg, "speed": {"legacy_update": True}}).value)
+    assert msg.startswith("speed.legacy_update=true: ") and "valid: false or unset" in msg and "\n" not in msg
+
+
 def test_check_config_checks_a_config_resolved_elsewhere():
     cfg = load_config("detect", "smoke")
     cfg["train"]["max_steps"] = 1e3  # e.g. a saved run's config with a new override merged in

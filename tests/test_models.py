@@ -231,25 +231,25 @@ def test_encode_rgb_equals_backbone_forward():
         assert torch.allclose(encode_rgb(bb, x), bb(x.permute(0, 3, 1, 2)), atol=1e-4)
 
 
-# ---- issue 10: the faster update computes the same function as the legacy one ------------
+# ---- issue 10: the faster update computes the same function as the plain one -----------------
+# (speed.legacy_update, which ran the plain one in training, was removed in issue 31)
 
 def test_idm_per_frame_projection_equals_per_window():
-    from alp.rl.intrinsic import IDMLoss
+    from alp.rl.intrinsic import IDMLoss, idm_windows
     torch.manual_seed(0)
     idm = IDMLoss(features_dim=16, k=4, proj_hidden=8, proj_dim=8, pred_hidden=8)
     batch = {"dones": torch.zeros(9, 3), "actions": torch.randint(0, 3, (9, 3)),
              "obs": torch.zeros(10, 3, 1, 1, 3, dtype=torch.uint8)}
     batch["dones"][4, 1] = 1  # an episode end: windows of env 1 must not cross it
     feats = torch.randn(10, 3, 16, requires_grad=True)
-    outs = []
-    for per_frame in (True, False):
-        idm.project_frames = per_frame
-        out = idm(batch, feats)
-        (g,) = torch.autograd.grad(out["loss"], feats)
-        outs.append((out["loss"].detach(), out["windows"], g))
-    (l1, w1, g1), (l2, w2, g2) = outs
-    assert w1 == w2 == 6 * 3 - 4  # 6 starts per env; those at t = 1..4 of env 1 cross its end at step 4
-    assert torch.allclose(l1, l2, atol=1e-6) and torch.allclose(g1, g2, atol=1e-6)
+    out = idm(batch, feats)  # the projection once per frame
+    (g1,) = torch.autograd.grad(out["loss"], feats)
+    t_idx, n_idx = idm_windows(batch["dones"], 4)
+    tt = t_idx[:, None] + torch.arange(5)
+    ref = idm.head.loss(feats[tt, n_idx[:, None]], batch["actions"][tt[:, :-1], n_idx[:, None]])  # per window
+    (g2,) = torch.autograd.grad(ref["loss"], feats)
+    assert out["windows"] == 6 * 3 - 4  # 6 starts per env; those at t = 1..4 of env 1 cross its end at step 4
+    assert torch.allclose(out["loss"], ref["loss"], atol=1e-6) and torch.allclose(g1, g2, atol=1e-6)
 
 
 def _storage(cfg, T=12, N=4, seed=3):
@@ -267,26 +267,26 @@ def _storage(cfg, T=12, N=4, seed=3):
     return s, torch.randn(T, N, generator=g), torch.randn(T, N, generator=g)
 
 
-def test_fast_update_matches_legacy_update():
-    """``speed.legacy_update=false`` (inputs prepared once, IDM projection per frame, fused
-    Adam) moves the weights as the legacy path does, up to float rounding."""
+def test_inputs_prepared_once_per_update_give_the_minibatch_loss_of_encoding_each_minibatch():
+    """PPO.update prepares every frame's input (uint8 -> float, pool, normalise) once per update;
+    a minibatch's loss and metrics from those inputs are bit-identical to encoding its frames."""
     from alp.rl.ppo import PPO
     cfg = load_config("rnd_alp", "smoke")
     s, adv, ret = _storage(cfg)
-    params = {}
-    for legacy in (True, False):
-        torch.manual_seed(0)
-        nets = build_networks(cfg)
-        nets.aux_losses["idm"].project_frames = not legacy
-        before = [p.detach().clone() for p in nets.actor_critic.parameters()]
-        ppo = PPO.from_config(cfg["ppo"], nets.actor_critic, nets.aux_losses, {"idm": 1.0}, legacy_update=legacy)
-        m = ppo.update(s, adv, ret, clip=0.1, generator=torch.Generator().manual_seed(0))
-        params[legacy] = ([p.detach() for p in nets.actor_critic.parameters()], m)
-    (new, m_new), (old, m_old) = params[False], params[True]
-    moved = sum(((a - b) ** 2).sum() for a, b in zip(old, before)).sqrt()
-    diff = sum(((a - b) ** 2).sum() for a, b in zip(old, new)).sqrt()
-    assert moved > 1e-3 and diff < 1e-3 * moved
-    assert abs(m_new["idm/loss"] - m_old["idm/loss"]) < 1e-5 and m_new["idm/windows"] == m_old["idm/windows"]
+    torch.manual_seed(0)
+    nets = build_networks(cfg)
+    ppo = PPO.from_config(cfg["ppo"], nets.actor_critic, nets.aux_losses, {"idm": 1.0})
+    inputs = ppo.prepare_inputs(s.obs)
+    assert inputs is not None and inputs.shape[:2] == s.obs.shape[:2]
+    batch = next(s.recurrent_minibatches(adv, ret, ppo.num_minibatches, torch.Generator().manual_seed(0)))
+    nets.actor_critic.train()
+    nets.aux_losses["idm"].train()
+    torch.manual_seed(1)  # the IDM's window subsample draws from the global generator
+    plain, m_plain = ppo.minibatch_loss(batch, 0.1)
+    torch.manual_seed(1)
+    once, m_once = ppo.minibatch_loss({**batch, "inputs": inputs[:, batch["env_idx"]]}, 0.1)
+    assert torch.equal(plain, once) and m_plain.keys() == m_once.keys()
+    assert all(torch.equal(m_plain[k], m_once[k]) for k in m_plain)
 
 
 def test_encode_float_is_the_backbone_in_float64_with_gradients_and_serves_simclr_and_cpc():

@@ -182,7 +182,7 @@ def test_bf16_update_runs_the_backbone_in_bf16_and_the_heads_in_fp32(tmp_path, m
 def test_bench_reports_an_overlapped_run_with_its_wait_and_the_variant_ratio(capsys):
     """``alp bench pretrain`` on an overlapped config: the main thread's shares (env, act, wait,
     other) add up to 1, and a variant is printed against its own config round by round."""
-    from alp.rl.bench import _print_ratio, bench_one
+    from alp.bench.pretrain import _print_ratio, bench_one
 
     row = bench_one("rnd_alp:ppo.overlap=true", "smoke", 2)
     assert row["overlap"] is True and row["steps_per_s"] > 0

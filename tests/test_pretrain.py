@@ -142,8 +142,8 @@ def test_ddppo_two_ranks_keep_identical_weights(tmp_path):
 
 def test_episode_log_pairs_runs_by_env_and_scene(tmp_path):
     """episodes.jsonl gets one line per finished episode; with one seed two methods draw the
-    same scenes per env, so their episodes pair up (alp.rl.bench.paired_coverage)."""
-    from alp.rl.bench import coverage_summary, paired_coverage, read_episodes
+    same scenes per env, so their episodes pair up (alp.rl.run_files.paired_coverage)."""
+    from alp.rl.run_files import coverage_summary, paired_coverage, read_episodes
 
     over = ("total_frames=256", "env.max_steps=32", "collect.enabled=false", "log.map_every=0")
     for name in ("random", "rnd_alp"):
@@ -183,12 +183,14 @@ def test_bench_variant_pythonpath_runs_that_code_not_the_working_directorys(tmp_
     its child must import alp from that path even when the bench runs from inside a checkout
     (``python -m`` would put the working directory first). A stand-in package answers here, so
     the test shows which alp the child imported."""
-    from alp.rl.bench import bench_one_process
-    fake = tmp_path / "other_checkout" / "alp" / "rl"
-    fake.mkdir(parents=True)
-    (fake.parent / "__init__.py").write_text("")
-    (fake / "__init__.py").write_text("")
-    (fake / "bench.py").write_text('import json\nprint("BENCH_ROW " + json.dumps({"file": __file__}))\n')
+    from alp.bench.pretrain import bench_one_process
     monkeypatch.chdir(Path(__file__).resolve().parents[1])  # the repository root, which holds alp/
-    row = bench_one_process(f"random:PYTHONPATH={tmp_path / 'other_checkout'}", "smoke", 1)
-    assert row["file"] == str(fake / "bench.py")
+    # a checkout of now (alp/bench/pretrain.py) and one from before issue 31 (alp/rl/bench.py)
+    for checkout, module in (("new", "bench/pretrain.py"), ("old", "rl/bench.py")):
+        fake = tmp_path / checkout / "alp" / module
+        fake.parent.mkdir(parents=True)
+        (tmp_path / checkout / "alp" / "__init__.py").write_text("")
+        (fake.parent / "__init__.py").write_text("")
+        fake.write_text('import json, sys\nprint("BENCH_ROW " + json.dumps({"file": __file__, "args": sys.argv[1:]}))\n')
+        row = bench_one_process(f"random:PYTHONPATH={tmp_path / checkout}", "smoke", 1)
+        assert row["file"] == str(fake) and len(row["args"]) == 1 and '"scale": "smoke"' in row["args"][0]

@@ -2,7 +2,7 @@
 
 Each figure is the median over ``--repeats`` interleaved rounds (this machine is shared
 and noisy), and ratios are computed from the medians of the same run. The measurements
-are :mod:`alp.envs.bench`, :mod:`alp.rl.bench` and
+are :mod:`alp.bench.env`, :mod:`alp.bench.pretrain` and
 :func:`alp.downstream.api.benchmark_finetune`; this module prints them.
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from alp.protocol import SCALES
 
 
 def _print_vec_interleaved(args, w: int) -> None:
-    from alp.envs import bench as eb
+    from alp.bench import env as eb
 
     pairs = [eb.vec_interleaved(args.steps // 2, args.resolution, r, w) for r in range(args.repeats)]
     rs = [v / e for v, e in pairs]
@@ -26,7 +26,7 @@ def _print_vec_interleaved(args, w: int) -> None:
 
 
 def bench_env(args) -> int:
-    from alp.envs import bench as eb
+    from alp.bench import env as eb
 
     if getattr(args, "only_vector", False):
         for w in args.workers:
@@ -103,13 +103,14 @@ def bench_finetune(args) -> int:
 
 
 def bench_pretrain(args) -> int:
-    from alp.rl.bench import bench_pretrain as run
+    from alp.bench.pretrain import bench_pretrain as run
 
-    return run(args)
+    return run(args.configs, scale=args.scale, updates=args.updates, out=args.out, overrides=args.overrides,
+               repeats=args.repeats, reference=args.reference, reference_seconds=args.reference_seconds)
 
 
 def add_bench_pretrain_args(p: argparse.ArgumentParser) -> None:
-    from alp.rl.bench import DEFAULT_CONFIGS
+    from alp.bench.pretrain import DEFAULT_CONFIGS
 
     p.add_argument("--configs", nargs="+", default=list(DEFAULT_CONFIGS),
                    help="method configs to time; NAME:key=value,key=value times a variant")
@@ -119,7 +120,7 @@ def add_bench_pretrain_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scale", default="cpu", choices=list(SCALES))
     p.add_argument("--out", default="runs/bench/pretrain", help="where the table and figure go")
     p.add_argument("--reference", choices=["sample-factory"], default=None,
-                   help="also run Sample Factory 2.1.1's ViZDoom APPO (benchmarks/sample_factory.sh, its own venv) "
+                   help="also run Sample Factory 2.1.1's ViZDoom APPO (alp/bench/sample_factory.sh, its own venv) "
                         "in every round, interleaved with the configs (ppo_sf added if missing), and print the ratio")
     p.add_argument("--reference-seconds", type=int, default=150, help="wall time of each Sample Factory run")
     p.add_argument("overrides", nargs="*", metavar="key=value")

@@ -59,9 +59,7 @@ reward:
   crl_hidden: 128
   crl_out: 128
   temperature: 0.07
-speed:
-  legacy_update: false  # true: the update as before issue 10 (inputs prepared in every minibatch, IDM
-                        # projection per window position, for-loop Adam), to time old vs new side by side
+speed: {}
   # bf16: true          # optional (unset: false): bf16 autocast of the update's backbone and IDM passes, on CPUs
                         # with AMX or avx512_bf16 (fp32 elsewhere, with a note; alp/rl/precision.py)
 collect:

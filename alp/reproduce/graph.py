@@ -151,6 +151,15 @@ def _strip(cfg: dict, *keys: str) -> dict:
     return cfg
 
 
+def _keyed_config(cfg: dict) -> dict:
+    """A pretraining config as its key hashes it: ``speed.legacy_update: false``, removed in issue
+    31 (it was false in every config, and its removal changes no result), is put back, so that
+    the nodes finished before keep their keys and stay served."""
+    if "speed" not in cfg:
+        return cfg
+    return {**cfg, "speed": {"legacy_update": False, **cfg["speed"]}}
+
+
 class Planner:
     """Builds a :class:`Plan`; ``cache`` is the root directory the nodes work in."""
 
@@ -271,7 +280,8 @@ class Planner:
         if m.weights:
             inputs["weights"] = file_hash(self.weights[m.weights])
             overrides.append(f"{T.WEIGHTS_KEY}={self.weights[m.weights]}")
-        key = make_key({"kind": "pretrain", "config": cfg, "inputs": inputs, "code": code_version("pretrain")})
+        key = make_key({"kind": "pretrain", "config": _keyed_config(cfg), "inputs": inputs,
+                        "code": code_version("pretrain")})
         return self._add(Node(name, "pretrain", key, tuple(deps), self._dir("pretrain", name, key),
                               {"method": method, "config": m.config, "scale": self.scale, "overrides": overrides,
                                "representation": m.representation, "keep_files": seed == 0,

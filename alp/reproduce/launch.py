@@ -46,7 +46,7 @@ FRESH_KINDS = ("pretrain",)  # node kinds that "auto" starts fresh when multi-th
 # OpenMP or MKL thread pool exists yet to be broken by fork(); CUDA is not initialised either.
 PRELOAD = ("alp.reproduce.node", "torch", "torchvision", "alp.cli", "alp.cli.downstream", "alp.cli.pretrain",
            "alp.downstream.api", "alp.downstream.detection", "alp.downstream.depth", "alp.rl.trainer",
-           "alp.rl.evaluate", "alp.rl.bench", "alp.data.collect_eval", "torch.utils.tensorboard", "matplotlib")
+           "alp.rl.evaluate", "alp.rl.run_files", "alp.data.collect_eval", "torch.utils.tensorboard", "matplotlib")
 _forkserver_lock = threading.Lock()
 # run_node_process's message for a node that another process finished while this one waited for it.
 SERVED_MSG = "finished meanwhile by another process"

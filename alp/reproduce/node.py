@@ -312,7 +312,7 @@ def _dataset_summary(data: Path) -> dict:
 
 
 def _run_pretrain(d: Path, s: dict, notes: list[str]) -> dict:
-    from alp.rl.bench import coverage_summary, plot_learning
+    from alp.rl.run_files import coverage_summary, plot_learning
 
     run = d / "run"
     ckpt, rep = run / "checkpoint.pt", run / "repr.pt"

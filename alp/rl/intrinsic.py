@@ -210,7 +210,7 @@ class CRLReward(nn.Module):
         ``draws`` independent pairs (1: the original CRL's single pair).
 
         Why more than one pair: at cpu scale 88-98 % of one pair's variance over frames is the
-        draw of the views, not the frame (``scripts/probe_reward_noise.py``); the mean of n
+        draw of the views, not the frame (docs/baselines.md; ``scripts/probe_reward_noise.py`` at c5d28b6); the mean of n
         pairs divides that part by n at n times the cost."""
         if self.encoder is not None:
             self.encoder.eval()
@@ -342,9 +342,6 @@ class IDMLoss(nn.Module):
         self.head = IDMHead(features_dim, k, num_actions, proj_hidden, proj_dim, pred_hidden)
         self.encoder = encoder
         self.max_windows = max_windows  # 0: use every valid window
-        # False restores the pre-issue-10 path (speed.legacy_update): the projection MLP run on
-        # every window position instead of once per frame (same values, other rounding).
-        self.project_frames = True
 
     def forward(self, batch: dict, feats: torch.Tensor | None) -> dict[str, torch.Tensor]:
         obs = batch["obs"]  # [T+1, n, H, W, 3]
@@ -361,11 +358,9 @@ class IDMLoss(nn.Module):
         offs = torch.arange(self.k + 1, device=feats.device)
         tt = t_idx[:, None] + offs                                   # [W, k+1]
         actions = batch["actions"][tt[:, :-1], n_idx[:, None]]       # [W, k]
-        if self.project_frames:
-            z = self.head.proj(feats)                                # [T+1, n, D] -> [T+1, n, P]
-            out = self.head.loss(None, actions, window_z=z[tt, n_idx[:, None]])  # windows [W, k+1, P]
-        else:
-            out = self.head.loss(feats[tt, n_idx[:, None]], actions)  # windows [W, k+1, D]
+        # the projection MLP once per frame, not once per window position (issue 10): same values
+        z = self.head.proj(feats)                                    # [T+1, n, D] -> [T+1, n, P]
+        out = self.head.loss(None, actions, window_z=z[tt, n_idx[:, None]])  # windows [W, k+1, P]
         out["windows"] = torch.tensor(float(t_idx.numel()))
         return out
 

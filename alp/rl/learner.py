@@ -26,12 +26,9 @@ class Learner:
         self.distributed = distributed
         grad_hook = ddp.all_reduce_grads if distributed else None
         speed = cfg.get("speed") or {}
-        legacy = bool(speed.get("legacy_update", False))  # issue 10: old path, for benches
-        if "idm" in nets.aux_losses:
-            nets.aux_losses["idm"].project_frames = not legacy
         self.ppo = PPO.from_config(cfg["ppo"], nets.actor_critic, nets.aux_losses,
                                    {"idm": cfg["idm"]["coef"], "cpc": (cfg.get("contrastive") or {}).get("coef", 1.0)},
-                                   grad_hook, legacy_update=legacy,
+                                   grad_hook,
                                    autocast_device=autocast_device(device, bool(speed.get("bf16"))))
         self.reward_trainer = None
         if nets.reward_model is not None:

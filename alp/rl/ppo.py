@@ -37,8 +37,9 @@ class PPO:
                  aux_coefs: dict[str, float] | None = None, lr: float = 2.5e-4, eps: float = 1e-5,
                  epochs: int = 4, num_minibatches: int = 2, value_coef: float = 0.5,
                  entropy_coef: float = 0.01, max_grad_norm: float = 0.5, clip_value_loss: bool = True,
-                 grad_hook: Callable[[list[nn.Parameter]], None] | None = None, legacy_update: bool = False,
-                 normalize_advantages: bool = False, autocast_device: str | None = None):
+                 grad_hook: Callable[[list[nn.Parameter]], None] | None = None,
+                 normalize_advantages: bool = False, autocast_device: str | None = None, clip: float = 0.1,
+                 lr_anneal: bool = False, clip_anneal: bool = False):
         self.actor_critic = actor_critic
         # speed.bf16 (alp.rl.precision): the backbone's and the auxiliary losses' passes run under
         # bf16 autocast on this device type; the recurrent core, the heads and PPO's loss stay fp32.
@@ -47,35 +48,31 @@ class PPO:
         # advantages, an offset of either sign raises (or lowers) whatever action was sampled,
         # and a positive one lets the most frequent action take over (docs/baselines.md).
         self.normalize_advantages = bool(normalize_advantages)
-        # legacy_update (config ``speed.legacy_update``): the pre-issue-10 path, kept so that
-        # ``alp bench pretrain`` can time old and new side by side. The new path computes the
-        # same function: each frame's normalised, pooled input once per update instead of once
-        # per minibatch (bit-identical), the IDM projection once per frame instead of once per
-        # window position, and Adam's fused CPU kernel (the last two differ by rounding only).
-        self.legacy_update = bool(legacy_update)
+        # Each frame's normalised, pooled input is prepared once per update, not once per
+        # minibatch (issue 10; bit-identical), and Adam runs its fused CPU kernel.
         self.aux_losses = nn.ModuleDict(aux_losses or {})
         self.aux_coefs = {k: (aux_coefs or {}).get(k, 1.0) for k in self.aux_losses}
         self.epochs, self.num_minibatches = epochs, num_minibatches
         self.value_coef, self.entropy_coef = value_coef, entropy_coef
         self.max_grad_norm, self.clip_value_loss = max_grad_norm, clip_value_loss
         self.params = unique_params([actor_critic, self.aux_losses])
-        fused = {} if self.legacy_update else {"fused": True}  # one kernel over all tensors: 27 -> 7 ms a step
-        self.optimizer = torch.optim.Adam(self.params, lr=lr, eps=eps, **fused)
+        # fused: one kernel over all tensors, 27 -> 7 ms a step
+        self.optimizer = torch.optim.Adam(self.params, lr=lr, eps=eps, fused=True)
         self.grad_hook = grad_hook  # DD-PPO: all-reduce gradients across ranks
 
         # The schedule's start values; ``set_progress`` anneals them (see there).
-        self.lr0, self.clip0 = lr, 0.1
-        self.lr_anneal, self.clip_anneal = False, False
+        self.lr0, self.clip0 = lr, clip
+        self.lr_anneal, self.clip_anneal = lr_anneal, clip_anneal
 
     @classmethod
     def from_config(cls, cfg: dict, actor_critic, aux_losses, aux_coefs, grad_hook=None,
-                    legacy_update: bool = False, autocast_device: str | None = None) -> "PPO":
+                    autocast_device: str | None = None) -> "PPO":
         ppo = cls(actor_critic, aux_losses, aux_coefs, lr=cfg["lr"], eps=cfg["eps"], epochs=cfg["epochs"],
                   num_minibatches=cfg["num_minibatches"], value_coef=cfg["value_coef"],
                   entropy_coef=cfg["entropy_coef"], max_grad_norm=cfg["max_grad_norm"],
-                  clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook, legacy_update=legacy_update,
-                  normalize_advantages=bool(cfg.get("normalize_advantages")), autocast_device=autocast_device)
-        ppo.clip0, ppo.lr_anneal, ppo.clip_anneal = cfg["clip"], cfg["lr_anneal"], cfg["clip_anneal"]
+                  clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook,
+                  normalize_advantages=bool(cfg.get("normalize_advantages")), autocast_device=autocast_device,
+                  clip=cfg["clip"], lr_anneal=cfg["lr_anneal"], clip_anneal=cfg["clip_anneal"])
         return ppo
 
     def set_progress(self, frac: float) -> tuple[float, float]:
@@ -157,7 +154,7 @@ class PPO:
         sums: dict[str, float] = {}
         count = 0
         first_kl = None
-        inputs = None if self.legacy_update else self.prepare_inputs(storage.obs)
+        inputs = self.prepare_inputs(storage.obs)  # None: a backbone without an input stage (sf_conv)
         for _ in range(self.epochs):
             for batch in storage.recurrent_minibatches(advantages, returns, self.num_minibatches, generator):
                 if inputs is not None:

@@ -2,7 +2,7 @@
 
 Scalars are logged at step = frames (comparable across runs with other rollout shapes);
 ``episodes.jsonl`` gets one line per finished episode, so runs can be paired by env and
-scene (``alp.rl.bench.paired_coverage``); ``maps/`` gets the latest episodes' paths.
+scene (``alp.rl.run_files.paired_coverage``); ``maps/`` gets the latest episodes' paths.
 """
 from __future__ import annotations
 

@@ -49,9 +49,14 @@ def bench_one_process(label: str, scale: str, updates: int, overrides=()) -> dic
 
     _, _, env = split_variant(label)
     args = json.dumps({"label": label, "scale": scale, "updates": updates, "overrides": list(overrides)})
-    # -P: without it `-m` puts the working directory first on sys.path, so a variant's
-    # PYTHONPATH=OTHER_CHECKOUT would import the checkout the bench is run from, not OTHER's code
-    proc = subprocess.run([sys.executable, "-P", "-m", "alp.rl.bench", args], env={**os.environ, **env},
+    # -P: without it the working directory comes first on sys.path, so a variant's
+    # PYTHONPATH=OTHER_CHECKOUT would import the checkout the bench is run from, not OTHER's code.
+    # A checkout from before issue 31 has this module as alp.rl.bench (looked up in the alp that was
+    # imported: an editable install's finder would find this checkout's alp.bench for any alp).
+    child = ("import os, runpy, sys, alp; sys.argv[1:] = [" + repr(args) + "]; runpy.run_module("
+             "'alp.bench.pretrain' if any(os.path.isdir(os.path.join(d, 'bench')) for d in alp.__path__) "
+             "else 'alp.rl.bench', run_name='__main__')")
+    proc = subprocess.run([sys.executable, "-P", "-c", child], env={**os.environ, **env},
                           capture_output=True, text=True)
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("BENCH_ROW ")]
     if proc.returncode != 0 or not lines:
@@ -60,16 +65,16 @@ def bench_one_process(label: str, scale: str, updates: int, overrides=()) -> dic
 
 
 def sample_factory_steps(seconds: int) -> dict:
-    """One run of ``benchmarks/sample_factory.sh``: Sample Factory's agent steps/s."""
+    """One run of ``sample_factory.sh`` (beside this module, package data): Sample Factory's agent steps/s."""
     import os
     import subprocess
     import sys
 
     from alp.errors import UserError
 
-    script = Path(__file__).resolve().parents[2] / "benchmarks" / "sample_factory.sh"
+    script = Path(__file__).resolve().with_name("sample_factory.sh")
     if not script.exists():
-        raise UserError(f"--reference sample-factory needs {script} (a source checkout of alp)")
+        raise UserError(f"--reference sample-factory needs {script} (alp's package data; reinstall alp)")
     proc = subprocess.run(["bash", str(script), str(seconds)], env={**os.environ, "ALP_PYTHON": sys.executable},
                           capture_output=True, text=True)
     lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("SF_AGENT_STEPS_PER_S ")]
@@ -110,15 +115,17 @@ def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
     return row
 
 
-def bench_pretrain(args) -> int:
-    configs = getattr(args, "configs", None) or list(DEFAULT_CONFIGS)
-    scale = getattr(args, "scale", None) or "cpu"
-    updates = int(getattr(args, "updates", None) or 4)
-    out = Path(getattr(args, "out", None) or "runs/bench/pretrain")
-    overrides = getattr(args, "overrides", None) or []
+def bench_pretrain(configs=DEFAULT_CONFIGS, scale: str = "cpu", updates: int = 4,
+                   out: str | Path = "runs/bench/pretrain", overrides=(), repeats: int = 1,
+                   reference: str | None = None, reference_seconds: int = 150) -> int:
+    """Time each config (``NAME`` or ``NAME:key=value,...``, see ``split_variant``) for ``updates``
+    updates at ``scale``, ``repeats`` interleaved rounds, each in a fresh process; with
+    ``reference="sample-factory"`` also Sample Factory for ``reference_seconds`` a round.
+    Writes ``bench_pretrain.json``, ``.md`` and ``.png`` into ``out``; returns 0."""
+    configs, overrides = list(configs), list(overrides)
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    repeats = max(1, int(getattr(args, "repeats", None) or 1))
-    reference = getattr(args, "reference", None)
+    repeats = max(1, repeats)
     if reference and "ppo_sf" not in configs:
         configs = [*configs, "ppo_sf"]
     ref_runs: list[dict] = []
@@ -130,7 +137,7 @@ def bench_pretrain(args) -> int:
     runs: dict[str, list[dict]] = {name: [] for name in configs}
     for r in range(repeats):
         if reference:
-            ref_runs.append(sample_factory_steps(int(getattr(args, "reference_seconds", 150))))
+            ref_runs.append(sample_factory_steps(reference_seconds))
             print(f"[{r + 1}/{repeats}] {'sample-factory':>12}: {ref_runs[-1]['steps_per_s']:7.1f} agent steps/s", flush=True)
         for name in configs:  # interleaved, so slow drifts in the machine's load hit every config
             row = bench_one_process(name, scale, updates, overrides)
@@ -218,164 +225,6 @@ def _figure(rows: list[dict], path: Path) -> None:
         ax.tick_params(axis="x", labelsize=7, labelrotation=45)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
-
-
-def read_scalars(run_dir: str | Path, tag: str) -> tuple[list[float], list[float]]:
-    """(frames, values) of one TensorBoard scalar of a pretraining run."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
-    acc = EventAccumulator(str(Path(run_dir) / "tb"), size_guidance={"scalars": 0})
-    acc.Reload()
-    if tag not in acc.Tags().get("scalars", []):
-        return [], []
-    ev = acc.Scalars(tag)
-    return [e.step for e in ev], [e.value for e in ev]
-
-
-def plot_curves(runs: dict[str, str | Path], tag: str, out_png: str | Path, smooth: int = 5) -> dict[str, float]:
-    """One line per run of ``tag`` against frames (moving average over ``smooth`` points);
-    returns each run's mean over its last quarter."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    summary = {}
-    for name, d in runs.items():
-        x, y = read_scalars(d, tag)
-        if not y:
-            continue
-        y = np.asarray(y)
-        k = max(1, min(smooth, len(y)))
-        ys = np.convolve(y, np.ones(k) / k, mode="valid")
-        ax.plot(np.asarray(x)[k - 1:], ys, label=name)
-        summary[name] = float(y[-max(1, len(y) // 4):].mean())
-    ax.set_xlabel("agent steps")
-    ax.set_ylabel(tag)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=100)
-    plt.close(fig)
-    return summary
-
-
-def read_episodes(run_dir: str | Path) -> list[dict]:
-    """The finished episodes of a pretraining run (``episodes.jsonl``: env, scene, coverage,
-    length, update, frames at the end of the update the episode ended in)."""
-    p = Path(run_dir) / "episodes.jsonl"
-    if not p.exists():
-        return []
-    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
-
-
-def coverage_summary(run_dir: str | Path, first: float = 0.1, last: float = 0.1) -> dict:
-    """Mean episode coverage over all episodes, the first and the last ``first``/``last`` share
-    of them (by end frame), and per scene."""
-    import numpy as np
-
-    eps = sorted(read_episodes(run_dir), key=lambda e: (e["frames"], e["env"]))
-    if not eps:
-        return {}
-    cov = np.array([e["coverage"] for e in eps])
-    n_first, n_last = max(1, round(first * len(eps))), max(1, round(last * len(eps)))
-    scenes: dict[str, list[float]] = {}
-    for e in eps:
-        scenes.setdefault(e["scene"], []).append(e["coverage"])
-    return {"episodes": len(eps), "frames": eps[-1]["frames"], "mean": float(cov.mean()),
-            "first": float(cov[:n_first].mean()), "last": float(cov[-n_last:].mean()),
-            "n_first": n_first, "n_last": n_last,
-            "per_scene": {s: {"n": len(v), "mean": float(np.mean(v))} for s, v in sorted(scenes.items())}}
-
-
-def paired_coverage(run_a: str | Path, run_b: str | Path) -> dict:
-    """Episodes of two runs matched by (env, episode index within the env). With the same seed
-    the envs draw the same scenes and start poses whatever the actions, so matched episodes
-    share scene and start; returns the mean difference a - b with its standard error."""
-    import numpy as np
-
-    def by_env(run):
-        d: dict[int, list[dict]] = {}
-        for e in sorted(read_episodes(run), key=lambda e: (e["frames"], e["env"])):
-            d.setdefault(e["env"], []).append(e)
-        return d
-
-    a, b = by_env(run_a), by_env(run_b)
-    diffs, same_scene, pairs = [], 0, 0
-    for env in sorted(set(a) & set(b)):
-        for ea, eb in zip(a[env], b[env]):
-            pairs += 1
-            same_scene += ea["scene"] == eb["scene"]
-            diffs.append(ea["coverage"] - eb["coverage"])
-    if not diffs:
-        return {}
-    d = np.asarray(diffs)
-    return {"pairs": pairs, "same_scene": same_scene, "mean_diff": float(d.mean()),
-            "se": float(d.std(ddof=1) / np.sqrt(len(d))) if len(d) > 1 else float("nan"),
-            "a_better": int((d > 0).sum())}
-
-
-def plot_episode_coverage(runs: dict[str, str | Path], out_png: str | Path, window: int = 3) -> None:
-    """Per-update mean episode coverage (dots) and its moving average over ``window`` logged
-    points (line) against frames, one colour per run."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    fig, ax = plt.subplots(figsize=(6.5, 3.8))
-    for (name, d), c in zip(runs.items(), plt.rcParams["axes.prop_cycle"].by_key()["color"]):
-        eps = read_episodes(d)
-        if not eps:
-            continue
-        by_frame: dict[int, list[float]] = {}
-        for e in eps:
-            by_frame.setdefault(e["frames"], []).append(e["coverage"])
-        x = np.array(sorted(by_frame))
-        y = np.array([np.mean(by_frame[f]) for f in x])
-        ax.scatter(x, y, s=10, color=c, alpha=0.5)
-        k = max(1, min(window, len(y)))
-        ax.plot(x[k - 1:], np.convolve(y, np.ones(k) / k, mode="valid"), color=c,
-                label=f"{name} (mean {np.mean([e['coverage'] for e in eps]):.3f})")
-    ax.set_xlabel("agent steps")
-    ax.set_ylabel("episode coverage")
-    ax.set_title("mean coverage of the episodes ending in each update")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=100)
-    plt.close(fig)
-
-
-def plot_learning(run_dir: str | Path, out_png: str | Path, smooth: int = 5,
-                  extra: tuple[tuple[str, float, str], ...] = ()) -> None:
-    """IDM accuracy (against chance, 1/3) and policy entropy (against uniform, ln 3) of one
-    run, against frames; ``extra`` adds panels ``(tag, reference value, its label)``, e.g.
-    ``("reward/loss", math.log(511), "chance ln 511")`` for an InfoNCE loss."""
-    import math
-
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    panels = (("idm/accuracy", 1 / 3, "chance 1/3"), ("ppo/entropy", math.log(3), "uniform ln 3"), *extra)
-    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.5))
-    for ax, (tag, ref, ref_label) in zip(axes, panels):
-        x, y = read_scalars(run_dir, tag)
-        if y:
-            k = max(1, min(smooth, len(y)))
-            ax.plot(np.asarray(x), y, color="tab:blue", alpha=0.3, lw=0.8)
-            ax.plot(np.asarray(x)[k - 1:], np.convolve(y, np.ones(k) / k, mode="valid"), color="tab:blue",
-                    label=f"{Path(run_dir).name} ({smooth}-update mean)")
-        ax.axhline(ref, color="grey", ls="--", label=ref_label)
-        ax.set_xlabel("agent steps")
-        ax.set_ylabel(tag)
-        ax.legend(fontsize=8)
-    for ax in axes[1:]:
-        ax.ticklabel_format(axis="y", useOffset=False)
-    fig.tight_layout()
-    fig.savefig(out_png, dpi=100)
     plt.close(fig)
 
 

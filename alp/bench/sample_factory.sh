@@ -4,8 +4,8 @@
 # Prints its agent steps/s: the "Throughput" of its log (samples/s, i.e. env frames/4 with
 # its frame skip of 4), the median of the reports after the first minute.
 #
-#   benchmarks/sample_factory.sh [SECONDS]        (default 150)
-#   benchmarks/sample_factory.sh --build-only
+#   alp/bench/sample_factory.sh [SECONDS]        (default 150)
+#   alp/bench/sample_factory.sh --build-only
 #
 # Environment: SF_VENV (default ~/.cache/alp/sf-venv-2.1.1), SF_PYTHON (python3.11 or
 # python3 for the venv), ALP_PYTHON (alp's interpreter: its torch is linked into the venv
@@ -18,7 +18,7 @@ set -euo pipefail
 
 HERE=$(cd "$(dirname "$0")" && pwd)
 VENV=${SF_VENV:-$HOME/.cache/alp/sf-venv-2.1.1}
-ALP_PYTHON=${ALP_PYTHON:-$HERE/../.venv/bin/python}
+ALP_PYTHON=${ALP_PYTHON:-$HERE/../../.venv/bin/python}  # alp bench passes its own
 [ -x "$ALP_PYTHON" ] || ALP_PYTHON=$(command -v python3)
 
 build() {
