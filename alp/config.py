@@ -158,6 +158,14 @@ def load_config(name_or_path: str, scale: str | None = None, overrides: Iterable
     return check_config(cfg, defaults=before)
 
 
+def add_reward_type(name: str) -> None:
+    """Let ``reward.type`` take ``name`` from now on (``alp.rl.rewards.register_reward`` calls it)."""
+    from alp.config_schema import REWARD_TYPES
+
+    if name not in REWARD_TYPES:
+        REWARD_TYPES.append(name)
+
+
 def check_config(cfg: dict, defaults: dict | None = None) -> dict:
     """``cfg`` checked against its schema (alp.config_schema), as a new plain dict with each
     value of its key's type (``1e6`` -> 1000000 for an integer key, ``1`` -> 1.0 for a number).

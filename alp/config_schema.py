@@ -284,8 +284,19 @@ class Views(Section):
         return self
 
 
+# reward.type: "none" and the names alp.rl.rewards registers (register_reward adds to this list;
+# the schema is ground and cannot import alp.rl)
+REWARD_TYPES: list[str] = ["rnd", "crl", "none"]
+
+
+def _check_reward_type(v: Any) -> str:
+    if not (isinstance(v, str) and v in REWARD_TYPES):
+        raise _bad("one of " + ", ".join(REWARD_TYPES))
+    return v
+
+
 class Reward(Section):
-    type: Choice("rnd", "crl", "none")
+    type: Annotated[str, PlainValidator(_check_reward_type)]
     encoder: Choice("policy", "shared", "own", "momentum")
     lr: Float(ge=0)
     epochs: Count
@@ -295,7 +306,7 @@ class Reward(Section):
     crl_hidden: Count
     crl_out: Count
     temperature: Float(gt=0)
-    momentum: Float(ge=0, lt=1, null=True) = None  # encoder=momentum only; unset: alp.rl.intrinsic's default
+    momentum: Float(ge=0, lt=1, null=True) = None  # encoder=momentum only; unset: alp.rl.rewards.MOMENTUM
     # Optional (not in _pretrain.yaml) so that the configs without it keep their grid cache keys;
     # a child config adds it (crl_original.yaml).
     views: Optional[Views] = None

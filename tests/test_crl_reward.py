@@ -6,7 +6,7 @@ import torch
 from alp.config import ConfigError, load_config
 from alp.errors import UserError
 from alp.models.heads import augment
-from alp.rl.intrinsic import RewardNormalizer, build_reward_model
+from alp.rl.rewards import RewardNormalizer, build_reward_model
 
 KNOWN_DEFAULT_VIEW_SUM = 144.9382781982422  # augment(_image_batch(), seed 0) at commit 3e5a2c8
 

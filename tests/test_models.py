@@ -6,7 +6,7 @@ from alp.config import load_config
 from alp.errors import UserError
 from alp.models.backbone import build_backbone
 from alp.models.heads import CRLHead, IDMHead, augment
-from alp.rl.intrinsic import RNDReward, RewardTrainer
+from alp.rl.rewards import RNDReward, RewardTrainer
 from alp.rl.networks import build_networks
 
 
@@ -148,7 +148,7 @@ def test_rnd_alp_reward_loss_does_not_reach_shared_backbone():
 def test_crl_alp_backbone_gets_ppo_and_idm_and_its_reward_network_only_the_infonce():
     """crl_alp as the paper's Algorithm 1: M_repr from PPO and the IDM, the reward network (CRL's own
     encoder) from its InfoNCE alone."""
-    from alp.rl.intrinsic import RewardTrainer
+    from alp.rl.rewards import RewardTrainer
 
     g = _ppo_and_idm_grads("crl_alp")
     assert g["ppo"][0] > 0 and g["idm"][0] > 0
@@ -161,7 +161,7 @@ def test_crl_alp_backbone_gets_ppo_and_idm_and_its_reward_network_only_the_infon
 
 
 def test_crl_alp_original_contrastive_loss_trains_the_shared_backbone():
-    from alp.rl.intrinsic import RewardTrainer
+    from alp.rl.rewards import RewardTrainer
 
     nets = build_networks(load_config("crl_alp_original", "smoke"))
     obs = torch.randint(0, 255, (6, 32, 40, 3), dtype=torch.uint8)
@@ -235,7 +235,7 @@ def test_encode_rgb_equals_backbone_forward():
 # (speed.legacy_update, which ran the plain one in training, was removed in issue 31)
 
 def test_idm_per_frame_projection_equals_per_window():
-    from alp.rl.intrinsic import IDMLoss, idm_windows
+    from alp.rl.aux_losses import IDMLoss, idm_windows
     torch.manual_seed(0)
     idm = IDMLoss(features_dim=16, k=4, proj_hidden=8, proj_dim=8, pred_hidden=8)
     batch = {"dones": torch.zeros(9, 3), "actions": torch.randint(0, 3, (9, 3)),

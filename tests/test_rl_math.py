@@ -3,9 +3,10 @@ import numpy as np
 import pytest
 import torch
 
-from alp.rl.intrinsic import RewardNormalizer, RunningMeanStd
+from alp.rl.rewards import RewardNormalizer, RunningMeanStd
 from alp.rl.returns import gae
-from alp.rl.storage import RolloutStorage, idm_windows
+from alp.rl.aux_losses import idm_windows
+from alp.rl.storage import RolloutStorage
 
 
 def test_gae_matches_hand_computation():
@@ -139,7 +140,7 @@ def test_checkpoints_that_call_the_core_lstm_still_load(core):
 def test_reward_normalizer_modes_known_answers():
     import torch
 
-    from alp.rl.intrinsic import RewardNormalizer
+    from alp.rl.rewards import RewardNormalizer
 
     r = torch.tensor([[1.0], [2.0], [3.0], [4.0]])  # [T, N=1]
     by_rewards = RewardNormalizer(1, mode="rewards")(r)

@@ -146,7 +146,7 @@ def test_crl_reward_is_centred_and_scaled_by_the_trainers_normaliser_per_window(
     trainer's RewardNormalizer takes that window's raw rewards; the next window's rewards are
     (raw - that window's mean) / its running std."""
     from alp.envs.wrappers import CRLRewardWrapper
-    from alp.rl.intrinsic import RewardNormalizer
+    from alp.rl.rewards import RewardNormalizer
 
     env = CRLRewardWrapper(gym.make("alp/Doom-v0", scenes=SCENES, labels=False, max_steps=40), scale="smoke",
                            update_every=8, seed=0)

@@ -13,7 +13,7 @@ The env's own reward is 0 on every step; these add the rewards alp's trainer exp
 cadence, and docs/clients.md for Stable-Baselines3 with them.
 
 Why this module only names them: the wrappers run the trainer's own code (the reward models,
-``RewardTrainer`` and ``RewardNormalizer`` of ``alp.rl.intrinsic``; ``CoverageTracker`` of
+``RewardTrainer`` and ``RewardNormalizer`` of ``alp.rl.rewards``; ``CoverageTracker`` of
 ``alp.eval.maps``), and the import rule (docs/architecture.md) puts ``alp.envs`` below
 ``alp.rl`` and ``alp.eval``. So the code is ``alp.rl.wrappers``, and this module loads it on
 the first use of a name (PEP 562): ``import alp.envs`` and ``import alp.envs.wrappers`` load no

@@ -1,11 +1,7 @@
 """Contrastive pieces of the contrastive ALP variants (paper appendix C).
 
-* :class:`CPCAuxLoss`: CPC on the policy backbone's features of a PPO minibatch, added to
-  the PPO loss like IDM (``rnd_alp_cpc``). A frame and a frame 1..``max_offset`` steps
-  later in the same episode are a positive pair; the anchor's projection goes through a
-  forward-prediction MLP and is scored by dot product against every positive of the
-  sample; candidates from the anchor's own env (other than its positive) are masked, so
-  the negatives come from the other envs of the minibatch.
+* :func:`masked_info_nce`: InfoNCE with the anchor's own env masked out of the negatives,
+  for CPC (``alp.rl.aux_losses.CPCAuxLoss``, ``rnd_alp_cpc``) and ``alp.ssl``'s CPC.
 * :class:`MomentumEncoder`: a slow exponential moving average of the policy backbone
   (He et al. 2020), which the variants' intrinsic rewards read instead of the backbone.
 """
@@ -17,8 +13,6 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from alp.models.heads import mlp
-from alp.rl.storage import idm_windows
 
 
 def masked_info_nce(q: torch.Tensor, z: torch.Tensor, group: torch.Tensor, temperature: float = 1.0,
@@ -41,34 +35,6 @@ def masked_info_nce(q: torch.Tensor, z: torch.Tensor, group: torch.Tensor, tempe
     acc = (logits.argmax(1) == target).float().mean()
     chance = (1.0 / (~masked).sum(1).float()).mean()
     return {"loss": loss, "accuracy": acc.detach(), "chance": chance.detach()}
-
-
-class CPCAuxLoss(nn.Module):
-    """CPC on a recurrent minibatch: ``forward(batch, feats)`` with feats ``[T+1, n, D]``."""
-
-    def __init__(self, features_dim: int, proj_hidden: int = 256, proj_dim: int = 128, pred_hidden: int = 256,
-                 max_offset: int = 4, max_anchors: int = 256):
-        super().__init__()
-        self.proj = mlp([features_dim, proj_hidden, proj_dim])
-        self.pred = mlp([proj_dim, pred_hidden, proj_dim])
-        self.max_offset, self.max_anchors = int(max_offset), int(max_anchors)
-
-    def forward(self, batch: dict, feats: torch.Tensor) -> dict[str, torch.Tensor]:
-        t_all, n_all, k_all = [], [], []
-        for k in range(1, self.max_offset + 1):  # every (t, env, k) whose o_t, o_{t+k} share an episode
-            t_idx, n_idx = idm_windows(batch["dones"], k)
-            t_all.append(t_idx)
-            n_all.append(n_idx)
-            k_all.append(torch.full_like(t_idx, k))
-        t, n, k = (torch.cat(v).to(feats.device) for v in (t_all, n_all, k_all))
-        if t.numel() < 2 or n.unique().numel() < 2:  # no negative from another env
-            zero = feats.sum() * 0.0
-            return {"loss": zero, "accuracy": zero.detach(), "chance": zero.detach() + 1.0}
-        keep = torch.randperm(t.numel(), device=feats.device)[: self.max_anchors]
-        t, n, k = t[keep], n[keep], k[keep]
-        q = self.pred(self.proj(feats[t, n]))
-        z = self.proj(feats[t + k, n])
-        return masked_info_nce(q, z, n)
 
 
 class MomentumEncoder(nn.Module):

@@ -12,7 +12,7 @@ import torch
 
 from alp.protocol import NUM_ACTIONS
 from alp.rl import distributed as ddp
-from alp.rl.intrinsic import RewardNormalizer, RewardTrainer
+from alp.rl.rewards import RewardNormalizer, RewardTrainer
 from alp.rl.networks import Networks
 from alp.rl.ppo import PPO
 from alp.rl.precision import autocast_device
@@ -27,7 +27,7 @@ class Learner:
         grad_hook = ddp.all_reduce_grads if distributed else None
         speed = cfg.get("speed") or {}
         self.ppo = PPO.from_config(cfg["ppo"], nets.actor_critic, nets.aux_losses,
-                                   {"idm": cfg["idm"]["coef"], "cpc": (cfg.get("contrastive") or {}).get("coef", 1.0)},
+                                   {name: loss.coef for name, loss in nets.aux_losses.items()},
                                    grad_hook,
                                    autocast_device=autocast_device(device, bool(speed.get("bf16"))))
         self.reward_trainer = None

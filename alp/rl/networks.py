@@ -14,9 +14,10 @@ import torch.nn as nn
 from alp.errors import UserError
 from alp.models.backbone import Backbone, build_backbone
 from alp.models.policy import ActorCritic
+from alp.rl.aux_losses import build_aux_losses
 from alp.rl.checkpoint import atomic_save
 from alp.protocol import NUM_ACTIONS  # forward, turn left, turn right
-from alp.rl.intrinsic import IDMLoss, build_reward_model
+from alp.rl.rewards import build_reward_model
 
 
 @dataclass
@@ -46,21 +47,10 @@ def build_networks(cfg: dict) -> Networks:
     policy_backbone = make_backbone()
     ac = ActorCritic(policy_backbone, NUM_ACTIONS, cfg["model"]["hidden_size"], cfg["model"]["action_embed_dim"],
                      detach_backbone=not method["pg_to_backbone"], core=cfg["model"]["core"])
-    aux: dict[str, nn.Module] = {}
-    icfg = cfg["idm"]
-    if icfg["enabled"]:
-        if icfg["encoder"] not in ("policy", "own"):
-            raise UserError(f"idm.encoder {icfg['encoder']!r}; valid: policy, own")
-        enc = make_backbone() if icfg["encoder"] == "own" else None
-        aux["idm"] = IDMLoss(policy_backbone.features_dim, icfg["k"], NUM_ACTIONS, enc, icfg["proj_hidden"],
-                             icfg["proj_dim"], icfg["pred_hidden"], icfg["max_windows"])
-    ccfg = cfg.get("contrastive")  # contrastive ALP (issue 11): CPC on M_repr beside IDM
-    if ccfg and ccfg.get("type", "none") != "none":
-        if ccfg["type"] != "cpc":
-            raise UserError(f"contrastive.type {ccfg['type']!r}; valid: cpc, none")
-        from alp.rl.contrastive import CPCAuxLoss
-        aux["cpc"] = CPCAuxLoss(policy_backbone.features_dim, ccfg["proj_hidden"], ccfg["proj_dim"],
-                                ccfg["pred_hidden"], ccfg["max_offset"], ccfg["max_anchors"])
+    # the auxiliary losses (IDM, CPC: alp.rl.aux_losses.AUX_LOSSES) and the reward model
+    # (alp.rl.rewards.REWARDS), each built by its class from the config; the backbones they own
+    # are made in this order (policy, IDM's own, the reward's), so the seeded weights stay the same
+    aux = build_aux_losses(cfg, policy_backbone.features_dim, make_backbone)
     reward_model = build_reward_model(cfg["reward"], policy_backbone.features_dim, make_backbone, policy_backbone)
     rep = method["representation"]
     if rep == "none":  # map_explorer: no representation is learned, downstream starts from scratch/ImageNet

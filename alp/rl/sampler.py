@@ -205,6 +205,22 @@ class Sampler:
             else:
                 self.actor.observe(offset + j, infos["depth"][j], infos["pose"][j], infos["blocked"][j])
 
+    def state_dict(self) -> dict:
+        """The rollouts' part of a checkpoint: the recorded frames' chunk count (the frame store is
+        flushed first), every action taken so far (replayed on resume) and the map explorers."""
+        explorers = self.actor.explorers
+        return {"frame_chunks": self.frame_store.flush() if self.frame_store is not None else None,
+                "action_log": np.concatenate(self.action_log) if self.action_log else
+                np.zeros((0, self.num_envs), np.int8),
+                "explorers": explorers.state_dict() if explorers is not None else None}
+
+    def load_state_dict(self, d: dict) -> None:
+        """The action log and the explorers, after the replay (which rebuilt the explorers' maps)."""
+        actions = d["action_log"]
+        self.action_log = [actions[i:i + self.T] for i in range(0, len(actions), self.T)]
+        if self.actor.explorers is not None and d.get("explorers"):
+            self.actor.explorers.load_state_dict(d["explorers"])
+
     def replay(self, actions: np.ndarray, restarts: list[tuple[int, int]], update: int) -> dict:
         """Step the freshly reset envs through the recorded ``actions`` ``[steps, N]`` (episode
         bookkeeping included), killing a worker before the step at which the run lost it

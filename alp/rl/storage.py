@@ -131,24 +131,3 @@ class RolloutStorage:
             else:
                 getattr(self, k)[0].copy_(v)
         self.step = 0
-
-
-def idm_windows(dones: torch.Tensor, k: int, num_frames: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Start indices of the k+1-frame windows o_t..o_{t+k} that stay inside one episode.
-
-    ``dones`` ``[T, N]`` (step t ended the episode, so o_{t+1} is a new episode's first frame);
-    frames are o_0..o_T. A window starting at t is valid iff dones[t..t+k-1] are all 0.
-    (The original code sliced windows from the flat rollout and so let them cross episode
-    ends; here they never do.) Returns ``(t_idx, n_idx)``, each ``[W]``.
-    """
-    T, N = dones.shape
-    frames = T + 1 if num_frames is None else num_frames
-    if frames < k + 1:
-        return torch.zeros(0, dtype=torch.long), torch.zeros(0, dtype=torch.long)
-    starts = frames - k  # t in [0, frames-k)
-    d = dones[: frames - 1].float()
-    # crossings[t] = number of episode ends among steps t..t+k-1
-    csum = torch.cat([torch.zeros(1, N, device=d.device), d.cumsum(0)])  # [frames, N]
-    crossings = csum[k:k + starts] - csum[:starts]                       # [starts, N]
-    t_idx, n_idx = (crossings == 0).nonzero(as_tuple=True)
-    return t_idx, n_idx

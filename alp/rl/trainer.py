@@ -34,7 +34,7 @@ from alp.explore.map_explorer import ExplorerPool
 from alp.provenance import code_version
 from alp.rl import distributed as ddp
 from alp.signals import GracefulStop
-from alp.rl.checkpoint import CHECKPOINT, atomic_save, checkpoint_path, restore, save_checkpoint  # noqa: F401
+from alp.rl.checkpoint import CHECKPOINT, atomic_save, checkpoint_path, first_line, rng_state, set_rng_state  # noqa: F401
 from alp.rl.checks import check_pretrain_config, check_start
 from alp.rl.collector import Collector
 from alp.rl.episodes import EpisodeBook
@@ -130,7 +130,7 @@ class Pretrainer:
         self.code_version = code_version()  # saved in checkpoints (repr.pt gets the one at its export)
         obs = self.sampler.reset()  # the workers were seeded with env_seed + i
         if resume:
-            restore(self, ckpt, obs)
+            self.load_state_dict(ckpt, obs)
         else:
             self.sampler.set_first_obs(obs)
         if cfg["record_frames"]["enabled"] and self.is_main:
@@ -305,8 +305,68 @@ class Pretrainer:
                     bar.close()
         return 0
 
+    # ---- checkpoints: the parts' own states, assembled ------------------------------
+    def state_dict(self) -> dict:
+        """The run's whole state (a checkpoint, ``alp.rl.checkpoint``), from its parts' own."""
+        sampler = self.sampler.state_dict()
+        learner = self.learner.state_dict() if self.learner else {"ppo_optimizer": None, "reward_optimizer": None,
+                                                                  "normalizer": None}
+        ckpt = {
+            "update": self.update, "frames": self.frames, "config": self.cfg,
+            "models": {k: m.state_dict() for k, m in self.nets.modules().items()},
+            **learner,
+            "storage": self.storage.state_dict(),
+            "rng": rng_state(self.np_rng),
+            "collector": self.collector.state_dict() if self.collector else None,
+            "frame_chunks": sampler["frame_chunks"],
+            "action_log": sampler["action_log"],
+            "code_version": self.code_version,
+            "explorers": sampler["explorers"],
+            **self.episodes.state_dict(),  # last_trajectories, restarts
+        }
+        if self.overlap is not None:  # ppo.overlap: the pending rollout, the acting generator
+            ckpt["overlap"] = self.overlap.state_dict()
+        return ckpt
+
+    def load_state_dict(self, ckpt: dict, obs: dict) -> None:
+        """Bring this freshly built trainer (envs just reset, first observation ``obs``) to the
+        state ``ckpt`` holds: weights, optimisers, envs (by replay), storage, RNGs, collector."""
+        try:
+            for k, m in self.nets.modules().items():
+                m.load_state_dict(ckpt["models"][k])
+        except (KeyError, RuntimeError) as e:
+            raise UserError(f"--resume: the checkpoint's networks do not match this config's "
+                            f"({first_line(e)})") from None
+        if self.learner is not None:
+            self.learner.load_state_dict(ckpt)
+        if self.overlap is not None:
+            self.overlap.sync()  # the acting copy encodes the first frames below
+        self.update, self.frames = ckpt["update"], ckpt["frames"]
+        actions = ckpt["action_log"]
+        replay = bool(self.cfg["log"]["replay_on_resume"]) and len(actions) > 0
+        if replay:
+            t0 = time.perf_counter()
+            restarts = [tuple(e) for e in (ckpt.get("restarts") or {}).get("log", [])]
+            obs = self.sampler.replay(actions, restarts, self.update)
+            if self.log_enabled:
+                print(f"alp pretrain: replayed {len(actions)} env steps in {time.perf_counter() - t0:.1f}s", flush=True)
+        self.storage.load_state_dict(ckpt["storage"])
+        if replay:
+            if not np.array_equal(self.sampler.obs_tensor(obs).cpu().numpy(), self.storage.obs[0].cpu().numpy()):
+                print("warning: replayed envs do not match the checkpoint; the run continues from new episodes "
+                      "(not exactly as an uninterrupted run)", flush=True)
+        else:
+            self.sampler.set_first_obs(obs)  # fresh episodes: start the recurrent state and masks from scratch
+        self.episodes.load_state_dict(ckpt)
+        set_rng_state(ckpt["rng"], self.np_rng)
+        if self.collector is not None and ckpt["collector"]:
+            self.collector.load_state_dict(ckpt["collector"])
+        self.sampler.load_state_dict(ckpt)  # its action log, and the explorers after the replay
+        if self.overlap is not None:
+            self.overlap.load_state_dict(ckpt["overlap"], self.storage)
+
     def save_checkpoint(self) -> None:
-        save_checkpoint(self)
+        atomic_save(self.state_dict(), checkpoint_path(self.run_dir, self.rank))
 
     def finish(self) -> None:
         """The run's outputs: ``repr.pt``, the closed dataset and frame store, a last trajectory map."""

@@ -35,7 +35,7 @@ import torch
 from alp.errors import UserError
 from alp.eval.maps import CoverageTracker
 from alp.models.backbone import build_backbone
-from alp.rl.intrinsic import RewardNormalizer, RewardTrainer, build_reward_model
+from alp.rl.rewards import RewardNormalizer, RewardTrainer, build_reward_model
 
 
 def frame_of(obs) -> np.ndarray:

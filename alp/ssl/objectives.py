@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from alp.models.heads import CRLHead, augment, mlp
 from alp.models.policy import encode_float, encode_rgb, has_input_stage
 from alp.rl.contrastive import masked_info_nce
-from alp.rl.intrinsic import to_chw_float
+from alp.rl.rewards import to_chw_float
 from alp.ssl.frames import RecordedFrames
 
 

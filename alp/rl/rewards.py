@@ -1,4 +1,5 @@
-"""Intrinsic rewards (RND, CRL), their running-std normaliser, and the IDM auxiliary loss.
+"""Intrinsic rewards (RND, CRL, their momentum variants), the reward normaliser, the reward
+trainer, and the table that builds a reward model from its ``reward.type``.
 
 A reward model either owns a backbone (``reward.encoder=own``: the ``rnd``/``crl``
 baselines and ``crl_alp``, a separate network trained only by the reward loss), reads the
@@ -8,6 +9,13 @@ heads, so ``M_repr`` gets gradient from PPO and IDM alone), trains the shared ba
 to pay for one action and the policy collapsed, docs/baselines.md), or reads a momentum copy
 of it (``momentum``: ``crl_alp_simclr``). Rewards
 are the novelty of the frame an action leads to, r_t = r(o_{t+1}).
+
+Adding a reward is one class and one entry in ``REWARDS``: decorate the class with
+``@register_reward("name")`` and give it ``from_config(cfg, features_dim, make_backbone,
+policy_backbone, generator)`` (``cfg``: the ``reward:`` section) and the interface of
+``RNDReward``: ``rewards(rgb, feats) -> (rewards [B], cache)`` without gradient, ``loss(rgb,
+feats, cache) -> {"loss": ..., ...}`` for ``RewardTrainer``, optionally ``after_update()``
+and ``shared_parameters()``. ``reward.type=name`` then selects it (docs/architecture.md).
 """
 from __future__ import annotations
 
@@ -16,9 +24,26 @@ import contextlib
 import torch
 import torch.nn as nn
 
-from alp.models.heads import CRLHead, IDMHead, RNDHead, augment
+from alp.config import add_reward_type
+from alp.errors import UserError
+from alp.models.heads import CRLHead, RNDHead, augment
 from alp.models.policy import encode_float, encode_rgb
-from alp.rl.storage import idm_windows
+from alp.rl.contrastive import MomentumEncoder
+
+# reward.type -> the class that builds that reward model (``register_reward``); "none": no model
+REWARDS: dict[str, type] = {}
+ENCODERS = ("own", "policy", "shared", "momentum")  # reward.encoder
+MOMENTUM = 0.95  # reward.momentum's default (encoder=momentum)
+
+
+def register_reward(name: str):
+    """Class decorator: ``reward.type=name`` builds the reward model with ``cls.from_config``
+    (the config's schema accepts the name from then on)."""
+    def add(cls):
+        REWARDS[name] = cls
+        add_reward_type(name)
+        return cls
+    return add
 
 
 @contextlib.contextmanager
@@ -90,7 +115,6 @@ class RewardNormalizer:
 
     def __init__(self, num_envs: int, gamma: float = 0.99, mode: str = "returns"):
         if mode not in self.MODES:
-            from alp.errors import UserError
             raise UserError(f"ppo.normalize_rewards={mode!r}; valid: {', '.join(self.MODES)}, false")
         self.gamma, self.mode = gamma, mode
         self.discounted = torch.zeros(num_envs, dtype=torch.float64)
@@ -123,6 +147,7 @@ class RewardNormalizer:
         self.rms.load_state_dict(d["rms"])
 
 
+@register_reward("rnd")
 class RNDReward(nn.Module):
     """RND novelty ||g(f(o)) - g_bar(f_bar(o))||^2; with ``encoder``, f is trained and f_bar frozen."""
 
@@ -158,6 +183,24 @@ class RNDReward(nn.Module):
         return {"loss": err, "error": err.detach()}
 
 
+    @classmethod
+    def from_config(cls, cfg: dict, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
+                    generator: torch.Generator | None = None) -> nn.Module:
+        """``reward.type=rnd``: on an own backbone (trained, with a frozen random target backbone),
+        on the policy's detached features, or on a momentum copy of the policy backbone."""
+        if cfg["encoder"] == "momentum":  # contrastive ALP (appendix C): the reward reads a momentum copy
+            return MomentumRNDReward(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], policy_backbone,
+                                     cfg.get("momentum", MOMENTUM))
+        if cfg["encoder"] == "shared":
+            # the RND error on a trained backbone can be driven to 0 by making its features constant
+            raise UserError("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
+                            "valid for rnd: own, policy")
+        own = cfg["encoder"] == "own"
+        enc = make_backbone() if own else None
+        target = make_backbone() if own else None
+        return cls(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], enc, target)
+
+
 def view_arguments(views: dict | None) -> dict:
     """``reward.views`` (absent: ``augment``'s defaults) -> keyword arguments of ``augment``."""
     names = {"crop_scale": "scale", "saturation": "saturation", "jitter": "jitter", "jitter_p": "jitter_p",
@@ -165,6 +208,7 @@ def view_arguments(views: dict | None) -> dict:
     return {names[k]: tuple(v) if k == "crop_scale" else v for k, v in (views or {}).items()}
 
 
+@register_reward("crl")
 class CRLReward(nn.Module):
     """CRL: reward 1 - sim(view1, view2); the encoder (own) minimises SimCLR's InfoNCE."""
 
@@ -238,6 +282,23 @@ class CRLReward(nn.Module):
         return self.head.loss(f1, f2)
 
 
+    @classmethod
+    def from_config(cls, cfg: dict, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
+                    generator: torch.Generator | None = None) -> nn.Module:
+        """``reward.type=crl``: on an own backbone, on the policy backbone (frozen, or trained by
+        the InfoNCE with ``encoder=shared``), or with the reward on a momentum copy of it."""
+        view_stats = cfg.get("view_stats") or "update"  # optional key: unset keeps the old behaviour
+        if cfg["encoder"] == "momentum":
+            return MomentumCRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"],
+                                     policy_backbone, cfg.get("momentum", MOMENTUM), generator,
+                                     views=cfg.get("views"), view_stats=view_stats)
+        own = cfg["encoder"] == "own"
+        enc = make_backbone() if own else None
+        return cls(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"], enc,
+                   None if own else policy_backbone, generator, train_shared=cfg["encoder"] == "shared",
+                   views=cfg.get("views"), view_stats=view_stats, draws=cfg.get("draws") or 1)
+
+
 class MomentumRNDReward(RNDReward):
     """RND on a momentum copy of the policy backbone (``rnd_alp_cpc``, appendix C): the
     novelty ||g(f_m(o)) - g_bar(f_m(o))||^2 with f_m the slow average of ``M_repr``; the
@@ -245,7 +306,6 @@ class MomentumRNDReward(RNDReward):
 
     def __init__(self, features_dim: int, hidden: int, out_dim: int, policy_backbone: nn.Module, momentum: float):
         super().__init__(features_dim, hidden, out_dim)
-        from alp.rl.contrastive import MomentumEncoder
         self.momentum = MomentumEncoder(policy_backbone, momentum)
 
     def error(self, rgb, shared_feats) -> torch.Tensor:
@@ -265,7 +325,6 @@ class MomentumCRLReward(CRLReward):
                  views: dict | None = None, view_stats: str = "update"):
         super().__init__(features_dim, hidden, out_dim, temperature, None, policy_backbone, generator,
                          train_shared=True, views=views, view_stats=view_stats)
-        from alp.rl.contrastive import MomentumEncoder
         self.momentum = MomentumEncoder(policy_backbone, momentum)
 
     @torch.no_grad()
@@ -327,75 +386,15 @@ class RewardTrainer:
         return {k: v / max(count, 1) for k, v in sums.items()}
 
 
-class IDMLoss(nn.Module):
-    """Inverse-dynamics auxiliary loss on a recurrent minibatch (k+1-frame windows, one episode each).
-
-    With ``encoder`` None it uses the policy backbone features handed in by PPO (so IDM
-    gradient reaches the shared ``M_repr``); otherwise it encodes the frames with its own
-    backbone (``rnd_alp_idm``: a separate network trained only by IDM).
-    """
-
-    def __init__(self, features_dim: int, k: int = 8, num_actions: int = 3, encoder: nn.Module | None = None,
-                 proj_hidden: int = 512, proj_dim: int = 512, pred_hidden: int = 512, max_windows: int = 0):
-        super().__init__()
-        self.k = k
-        self.head = IDMHead(features_dim, k, num_actions, proj_hidden, proj_dim, pred_hidden)
-        self.encoder = encoder
-        self.max_windows = max_windows  # 0: use every valid window
-
-    def forward(self, batch: dict, feats: torch.Tensor | None) -> dict[str, torch.Tensor]:
-        obs = batch["obs"]  # [T+1, n, H, W, 3]
-        T1, n = obs.shape[:2]
-        if self.encoder is not None:
-            feats = encode_rgb(self.encoder, obs.flatten(0, 1)).view(T1, n, -1)
-        t_idx, n_idx = idm_windows(batch["dones"], self.k)
-        if t_idx.numel() == 0:
-            zero = feats.sum() * 0.0
-            return {"loss": zero, "accuracy": zero.detach(), "windows": zero.detach()}
-        if self.max_windows and t_idx.numel() > self.max_windows:
-            keep = torch.randperm(t_idx.numel())[: self.max_windows]
-            t_idx, n_idx = t_idx[keep], n_idx[keep]
-        offs = torch.arange(self.k + 1, device=feats.device)
-        tt = t_idx[:, None] + offs                                   # [W, k+1]
-        actions = batch["actions"][tt[:, :-1], n_idx[:, None]]       # [W, k]
-        # the projection MLP once per frame, not once per window position (issue 10): same values
-        z = self.head.proj(feats)                                    # [T+1, n, D] -> [T+1, n, P]
-        out = self.head.loss(None, actions, window_z=z[tt, n_idx[:, None]])  # windows [W, k+1, P]
-        out["windows"] = torch.tensor(float(t_idx.numel()))
-        return out
-
-
 def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
                        generator: torch.Generator | None = None) -> nn.Module | None:
-    """``cfg`` is the ``reward:`` section; ``make_backbone()`` builds a fresh backbone."""
+    """The reward model of the ``reward:`` section ``cfg`` (None for ``type: none``), built by its
+    class in ``REWARDS``; ``make_backbone()`` builds a fresh backbone."""
     kind = cfg["type"]
     if kind == "none":
         return None
-    from alp.errors import UserError
-
-    own = cfg["encoder"] == "own"
-    view_stats = cfg.get("view_stats") or "update"  # optional key: unset keeps the old behaviour
-    if cfg["encoder"] not in ("own", "policy", "shared", "momentum"):
-        raise UserError(f"reward.encoder {cfg['encoder']!r}; valid: own, policy, shared, momentum")
-    if cfg["encoder"] == "momentum":  # contrastive ALP (appendix C): the reward reads a momentum copy
-        m = cfg.get("momentum", 0.95)
-        if kind == "rnd":
-            return MomentumRNDReward(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], policy_backbone, m)
-        if kind == "crl":
-            return MomentumCRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"],
-                                     policy_backbone, m, generator, views=cfg.get("views"),
-                                     view_stats=view_stats)
-    if kind == "rnd" and cfg["encoder"] == "shared":
-        # the RND error on a trained backbone can be driven to 0 by making its features constant
-        raise UserError("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
-                        "valid for rnd: own, policy")
-    if kind == "rnd":
-        enc = make_backbone() if own else None
-        target = make_backbone() if own else None
-        return RNDReward(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], enc, target)
-    if kind == "crl":
-        enc = make_backbone() if own else None
-        return CRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"], enc,
-                         None if own else policy_backbone, generator, train_shared=cfg["encoder"] == "shared",
-                         views=cfg.get("views"), view_stats=view_stats, draws=cfg.get("draws") or 1)
-    raise UserError(f"unknown reward.type {kind!r}; valid: rnd, crl, none")
+    if kind not in REWARDS:
+        raise UserError(f"unknown reward.type {kind!r}; valid: {', '.join([*REWARDS, 'none'])}")
+    if cfg["encoder"] not in ENCODERS:
+        raise UserError(f"reward.encoder {cfg['encoder']!r}; valid: {', '.join(ENCODERS)}")
+    return REWARDS[kind].from_config(cfg, features_dim, make_backbone, policy_backbone, generator)
