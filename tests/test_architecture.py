@@ -130,3 +130,50 @@ def test_stage2_does_not_reach_into_stage1(module, forbidden):
     hits = [f"{name} imports {i}" for name, _, imps in _modules() if name == module or name.startswith(module + ".")
             for i in imps if _package(i) == forbidden]
     assert not hits, hits
+
+
+# The documented calls of `alp.cli.main` from inside alp (docs/architecture.md): a reproduce node
+# runs its step's `alp` commands in-process, and `alp smoke` runs `alp reproduce`'s. Only these
+# edges may close a circle; every other module-level import graph (function-level imports
+# counted) is acyclic.
+CYCLE_EXCEPTIONS = {("alp.reproduce.node", "alp.cli"), ("alp.cli.smoke", "alp.cli")}
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """Module -> the alp modules it imports (each import resolved to the longest module name)."""
+    mods = {name: imps for name, _, imps in _modules()}
+    graph = {}
+    for name, imps in mods.items():
+        deps = set()
+        for i in imps:
+            parts = i.split(".")
+            for k in range(len(parts), 0, -1):
+                cand = ".".join(parts[:k])
+                if cand in mods:
+                    if cand != name:
+                        deps.add(cand)
+                    break
+        graph[name] = deps
+    return graph
+
+
+def _first_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    try:
+        list(TopologicalSorter(graph).static_order())
+        return None
+    except CycleError as e:
+        return e.args[1]
+
+
+def test_the_cycle_check_finds_a_circle():
+    assert _first_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) is not None
+    assert _first_cycle({"a": {"b"}, "b": {"c"}, "c": set()}) is None
+
+
+def test_no_module_import_circle_but_the_documented_cli_calls():
+    graph = _module_graph()
+    for src, dst in CYCLE_EXCEPTIONS:
+        assert dst in graph[src], f"{src} no longer imports {dst}: update CYCLE_EXCEPTIONS and docs/architecture.md"
+        graph[src].discard(dst)
+    cycle = _first_cycle(graph)
+    assert cycle is None, "import circle (imports inside functions count): " + " -> ".join(cycle)

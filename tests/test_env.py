@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from alp.envs.categories import CATEGORY_NAMES, category_of
-from alp.envs.geometry import load_geometry
+from alp.envs.geometry_cache import load_geometry
 from alp.envs.labels import DEPTH_TO_METRES, MAP_UNITS_PER_METRE, keep_mask, tight_box
 from alp.envs.scenes import SPLITS, resolve_scene
 from alp.errors import UserError

@@ -36,7 +36,7 @@ def test_mark_counts_each_cell_once_per_frame():
 def test_occupied_cells_lie_on_the_true_walls(env_factory):
     """The depth projection (pinhole, 90 degree field of view, eye height) puts obstacles
     where the map's lines are: most occupied cells are within a cell diagonal of a line."""
-    from alp.envs.geometry import load_geometry
+    from alp.envs.geometry_cache import load_geometry
 
     geo = load_geometry("freedoom2:MAP01")
     env = env_factory(scenes="freedoom2:MAP01")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import vizdoom as vzd
 
-from alp.envs.geometry import load_geometry
+from alp.envs.geometry_cache import load_geometry
 from alp.envs.prepare import prepare
 from alp.envs.scenes import resolve_scene
 from alp.envs.vizdoom_game import make_game, new_episode
@@ -233,7 +233,7 @@ def test_map_geometry_is_the_same_whichever_cache_probes_it(tmp_path):
     import subprocess
     import sys
 
-    code = ("import hashlib, json; from alp.envs.geometry import load_geometry; "
+    code = ("import hashlib, json; from alp.envs.geometry_cache import load_geometry; "
             "g = load_geometry('freedoom2:MAP14'); "
             "print(hashlib.sha1(json.dumps(g.objects).encode() + g.free.tobytes() + g.reachable.tobytes()).hexdigest())")
     out = []

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 import alp.envs  # noqa: F401 - registers alp/Doom-v0
-from alp.envs.geometry import load_geometry
+from alp.envs.geometry_cache import load_geometry
 from alp.errors import UserError
 
 sb3 = pytest.importorskip("stable_baselines3")

@@ -74,7 +74,7 @@ def _show_map(args) -> int:
 
     from alp.envs.scenes import resolve_scenes, scene_label
     from alp.eval.maps import render_scene_maps
-    from alp.envs.geometry import load_geometry
+    from alp.envs.geometry_cache import load_geometry
 
     scenes = args.scenes_pos if args.scenes is None else args.scenes
     specs = resolve_scenes(scenes)

@@ -23,7 +23,7 @@ from tqdm import tqdm
 from alp.data.coco import CocoWriter, stored_info
 from alp.envs.checks import check_env_config
 from alp.envs import make_env
-from alp.envs.geometry import load_geometry
+from alp.envs.geometry_cache import load_geometry
 from alp.envs.scenes import resolve_scenes, scene_label
 from alp.errors import UserError
 

@@ -30,7 +30,7 @@ import numpy as np
 import vizdoom as vzd
 from PIL import Image
 
-from alp.envs.geometry import load_geometry
+from alp.envs.geometry_cache import load_geometry
 from alp.envs.labels import MIN_BOX_SIDE, MIN_FILL, depth_metres, instance_labels
 from alp.envs.scenes import resolve_scenes
 from alp.envs.vizdoom_game import make_game, new_episode

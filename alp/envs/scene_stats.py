@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from alp.envs.geometry import MapGeometry, load_geometry
+from alp.envs.geometry import MapGeometry
+from alp.envs.geometry_cache import load_geometry
 from alp.envs.prepare import OBSTACLES
 from alp.protocol import MAP_UNITS_PER_METRE, category_of
 

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from alp.envs.geometry import MapGeometry, load_geometry
+from alp.envs.geometry import MapGeometry
+from alp.envs.geometry_cache import load_geometry
 from alp.fileio import atomic_path
 
 

@@ -304,7 +304,7 @@ def render_occupancy(omap: OccupancyMap, scene: str, path_xy: np.ndarray, out_pn
     across, since one episode sees a small part of a Doom level."""
     from matplotlib.figure import Figure
 
-    from alp.envs.geometry import load_geometry
+    from alp.envs.geometry_cache import load_geometry
     from alp.eval.maps import draw_map, save_figure
 
     geo = load_geometry(scene)

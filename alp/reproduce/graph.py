@@ -24,13 +24,13 @@ from __future__ import annotations
 import copy
 import functools
 import hashlib
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from alp.config import CONFIG_DIR, ConfigError, load_config
 from alp.errors import UserError
 from alp.reproduce import tables as T
+from alp.reproduce.keys import Node, code_version, file_hash, make_key  # noqa: F401 (their old home)
 
 PACKAGE = Path(__file__).resolve().parent.parent
 # Source that each kind of node runs: hashed into its record (provenance), not into its key.
@@ -58,53 +58,14 @@ def _hash_sources(parts: tuple[str, ...]) -> str:
     return h.hexdigest()[:16]
 
 
-def code_version(kind: str) -> dict:
-    """What decides a node's code: its kind's declared result version and the libraries' versions."""
-    import torch
-    import vizdoom
-
-    from alp.provenance import RESULT_VERSIONS
-
-    return {"result_version": RESULT_VERSIONS[kind], "torch": torch.__version__, "vizdoom": vizdoom.__version__}
-
-
 def source_hash(kind: str) -> str:
     """A hash of the source files a node of ``kind`` runs (recorded, not keyed)."""
     return _hash_sources(CODE[kind])
 
 
-@functools.lru_cache(maxsize=None)
-def file_hash(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()[:16]
-
-
-def make_key(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
 def learner_threads(cfg: dict) -> int:
     """Torch threads a pretraining config's update runs on (0: torch's default, all cores)."""
     return int(cfg.get("learner_threads") or cfg.get("torch_threads") or 0)
-
-
-@dataclass
-class Node:
-    """One step of the grid. ``argv`` lists the ``alp`` commands it runs (paths filled in);
-    ``dir`` is where it works, under the cache root."""
-    name: str
-    kind: str
-    key: str
-    deps: tuple[str, ...]
-    dir: str
-    spec: dict = field(default_factory=dict)
-
-    def to_json(self) -> dict:
-        return {"name": self.name, "kind": self.kind, "key": self.key, "deps": list(self.deps), "dir": self.dir,
-                "spec": self.spec}
 
 
 @dataclass

@@ -22,6 +22,8 @@ from pathlib import Path
 
 from alp.config import load_config
 from alp.reproduce import tables as T
+from alp.reproduce.keys import Node, code_version, file_hash, make_key
+from alp.reproduce.stats import mean_std
 
 PROBE_DATA_SEED = 1009  # collect-eval's seed for eval/probe (the evaluation sets use collect_eval.yaml's 20221)
 SPLITS = ("train", "test")  # the evaluation sets each probe is scored on, as the report's columns
@@ -49,8 +51,6 @@ def representations(planner, table_ids: list[str], methods: set[str] | None) -> 
 
 def probe_data_node(planner):
     """``eval/probe``: the labelled set every probe is fitted on (an ``eval`` node, collect-eval)."""
-    from alp.reproduce.graph import Node, code_version, make_key
-
     overrides = [*planner.ov.get("collect_eval", []), f"seed={PROBE_DATA_SEED}"]
     cfg = load_config("collect_eval", planner.scale, overrides)
     cfg["images_per_scene"] = cfg["images_per_scene"]["train"]
@@ -63,8 +63,6 @@ def probe_data_node(planner):
 def probe_node(planner, rep: str, seed: int):
     """``probe/REP/sS``: ``alp probe`` of representation ``rep`` (a method's seed-``seed`` repr.pt,
     scratch drawn from ``seed``, or a weights file)."""
-    from alp.reproduce.graph import Node, code_version, file_hash, make_key
-
     name = f"probe/{rep}/s{seed}"
     if name in planner.nodes:
         return planner.nodes[name]
@@ -150,8 +148,6 @@ def probe_section(res) -> list[str]:
     """The report's frozen-probe table: one row per representation, mean ± std over seeds of each
     probe on the Train and Test Split evaluation sets, and each one's paired difference to the
     random initialisation."""
-    from alp.reproduce.report import mean_std
-
     probes = {p["representation"]: p for p in res.plan.get("probes") or []}
     seeds = res.plan["seeds"]
     lines = [f"## P: {TITLE}", "",
@@ -192,8 +188,6 @@ def probe_section(res) -> list[str]:
 
 def _against_scratch(res, probes: dict) -> list[str]:
     """Each representation minus the random initialisation, seed by seed (+ = better)."""
-    from alp.reproduce.report import mean_std
-
     if "scratch" not in probes:
         return []
     out = []

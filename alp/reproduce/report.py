@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import shutil
 from pathlib import Path
 
 from alp.fileio import atomic_write_text
 from alp.reproduce import tables as T
+from alp.reproduce.stats import mean_std
 
 TIMING_HEADING = "## Time and machine"
 APPENDIX_CSV = Path(__file__).parent / "paper_appendix.csv"
@@ -177,14 +177,6 @@ def paired(a: dict[int, float], b: dict[int, float], sign: int) -> dict | None:
     d = [sign * (a[s] - b[s]) for s in seeds]
     m, sd = mean_std(d)
     return {"mean": m, "std": sd, "diffs": d, "seeds": seeds}
-
-
-def mean_std(v: list[float]) -> tuple[float | None, float | None]:
-    if not v:
-        return None, None
-    m = sum(v) / len(v)
-    sd = math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1)) if len(v) > 1 else None
-    return m, sd
 
 
 def _fmt(v: float | None, column: str, paper: bool = False) -> str:
