@@ -11,16 +11,16 @@ from alp.config import check_config
 from alp.envs.checks import check_env_config
 from alp.errors import UserError
 from alp.rl.checkpoint import CHECKPOINT, read_checkpoint
-from alp.rl.networks import build_networks
 
 # Keys a resume may change: how the run is shown, how often it saves, how many threads it
 # uses; nothing that the numbers it computes depend on.
 RESUME_MAY_CHANGE = ("log.progress", "log.checkpoint_every", "log.map_every", "torch_threads", "learner_threads")
 
-def check_pretrain_config(cfg: dict) -> None:
-    """Raise a one-line error for a value no run can use: the config schema's checks
-    (``alp.config_schema``), for a config built in code rather than by ``load_config``."""
-    check_config(cfg)
+def check_pretrain_config(cfg: dict) -> dict:
+    """The config the run reads: checked against the schema (``alp.config_schema``; a one-line
+    error for a value no run can use, also for a config built in code rather than by
+    ``load_config``), each value of its key's type, so the trainer re-casts nothing."""
+    return check_config(cfg)
 
 
 def config_changes(old: dict, new: dict, may_change=RESUME_MAY_CHANGE) -> list[str]:
@@ -48,7 +48,8 @@ def check_start(cfg: dict, run_dir: Path, resume: bool, ckpt_path: Path, device)
     if run_dir.exists() and not run_dir.is_dir():
         raise UserError(f"--out {run_dir} is a file; pick a directory")
     check_env_config(cfg["env"])
-    build_networks(cfg)  # its own checks (method, core, encoders), before any env starts
+    # the networks' rules (method, core, encoders, representation) are the schema's, checked
+    # already; the networks are built once, by the trainer (a failure there removes a new run dir)
     if not resume:
         return None
     ckpt = read_checkpoint(ckpt_path, device)

@@ -22,8 +22,8 @@ class RunLog:
 
     def __init__(self, run_dir: Path, cfg: dict, enabled: bool, resume_frames: int | None = None):
         self.run_dir, self.cfg, self.enabled = Path(run_dir), cfg, enabled
-        self.interval = max(1, int(cfg["log"]["interval"]))
-        self.map_every = int(cfg["log"]["map_every"])
+        self.interval = max(1, cfg["log"]["interval"])
+        self.map_every = cfg["log"]["map_every"]
         self.tb = None
         if enabled:
             # Scalars are logged at step = frames: purge what a killed run wrote after its checkpoint.

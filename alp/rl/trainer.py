@@ -55,7 +55,7 @@ class Pretrainer:
 
     def __init__(self, cfg: dict, run_dir: str | os.PathLike, resume: bool = False, max_updates: int | None = None,
                  log: bool = True):
-        check_pretrain_config(cfg)
+        cfg = check_pretrain_config(cfg)  # a typed copy: the values below need no int()
         self.cfg = cfg
         self.run_dir = Path(run_dir)
         if cfg["ppo"].get("overlap") and int(os.environ.get("WORLD_SIZE", "1")) > 1:
@@ -63,13 +63,13 @@ class Pretrainer:
         self.dist = ddp.init_from_env(cfg["device"])
         self.rank, self.is_main, self.device = self.dist.rank, self.dist.is_main, self.dist.device
         self.log_enabled = log and self.is_main
-        torch.set_num_threads(int(cfg["torch_threads"]))
+        torch.set_num_threads(cfg["torch_threads"])
         # The env workers sleep during the update, so it may use more cores than acting does.
         self.act_threads = torch.get_num_threads()
-        self.learner_threads = int(cfg["learner_threads"]) or self.act_threads
-        self.num_envs = int(cfg["num_envs"])
-        self.T = int(cfg["ppo"]["num_steps"])
-        self.num_updates = max(1, int(cfg["total_frames"]) // (self.T * self.num_envs * self.dist.world_size))
+        self.learner_threads = cfg["learner_threads"] or self.act_threads
+        self.num_envs = cfg["num_envs"]
+        self.T = cfg["ppo"]["num_steps"]
+        self.num_updates = max(1, cfg["total_frames"] // (self.T * self.num_envs * self.dist.world_size))
         self.max_updates = max_updates  # stop early (tests, benchmarks) without changing the schedule
         # map_explorer (issue 11): one occupancy-map explorer per env (made here: it checks its keys)
         explorers = ExplorerPool(self.num_envs, cfg.get("explorer")) if cfg["method"]["policy"] == "map" else None
@@ -96,8 +96,8 @@ class Pretrainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if self.is_main and not resume:
             save_config(cfg, self.run_dir / "config.yaml")
-        self._build_learning(int(cfg["seed"]))
-        self.env_seed = int(cfg["seed"]) + 100003 * self.rank
+        self._build_learning(cfg["seed"])
+        self.env_seed = cfg["seed"] + 100003 * self.rank
         self.envs = make_vector_env(cfg["env"], self.num_envs, self.env_seed)
         obs_shape = tuple(self.envs.single_observation_space["rgb"].shape)  # (H, W, 3)
         ac = self.nets.actor_critic
@@ -114,10 +114,10 @@ class Pretrainer:
         # acting, docs/benchmarks.md)
         self.overlap = None
         if self.learner is not None and cfg["ppo"].get("overlap"):
-            self.overlap = Overlap(ac, self.storage, self.act_threads, int(cfg["seed"]) + 1000 * self.rank + 500009)
+            self.overlap = Overlap(ac, self.storage, self.act_threads, cfg["seed"] + 1000 * self.rank + 500009)
         actor = Actor(None if self.learner is None else (self.overlap.acting if self.overlap else ac), self.np_rng,
                       explorers, generator=self.overlap.generator if self.overlap else None)
-        self.sampler = Sampler(self.envs, actor, self.storage, self.episodes, int(cfg["env_groups"]), self.device)
+        self.sampler = Sampler(self.envs, actor, self.storage, self.episodes, cfg["env_groups"], self.device)
         self.collector = None
         if cfg["collect"]["enabled"] and self.is_main:
             scenes = [s.name for s in resolve_scenes(cfg["env"]["scenes"])]
@@ -289,7 +289,7 @@ class Pretrainer:
                     self.history.append(m)
                     self.runlog.scalars(m, self.update, self.frames, self.episodes.last_trajectories)
                     RunLog.advance(bar, m)
-                    every = int(self.cfg["log"]["checkpoint_every"])
+                    every = self.cfg["log"]["checkpoint_every"]
                     if (every and self.update % every == 0) or collected:
                         self.save_checkpoint()
                     if ddp.any_rank(stop.requested):  # rank 0's signal stops every rank
