@@ -14,7 +14,6 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
-from alp.errors import UserError
 from alp.models.heads import IDMHead, mlp
 from alp.models.policy import encode_rgb
 from alp.protocol import NUM_ACTIONS
@@ -66,8 +65,6 @@ class IDMLoss(nn.Module):
         icfg = cfg["idm"]
         if not icfg["enabled"]:
             return None
-        if icfg["encoder"] not in ("policy", "own"):
-            raise UserError(f"idm.encoder {icfg['encoder']!r}; valid: policy, own")
         enc = make_backbone() if icfg["encoder"] == "own" else None
         loss = cls(features_dim, icfg["k"], NUM_ACTIONS, enc, icfg["proj_hidden"], icfg["proj_dim"],
                    icfg["pred_hidden"], icfg["max_windows"])
@@ -117,10 +114,8 @@ class CPCAuxLoss(nn.Module):
         """From the config's ``contrastive:`` section (contrastive ALP, issue 11: CPC on ``M_repr``
         beside IDM); None when the section is absent or its ``type`` is none."""
         ccfg = cfg.get("contrastive")
-        if not ccfg or ccfg.get("type", "none") == "none":
+        if not ccfg or ccfg.get("type", "none") == "none":  # the schema allows cpc and none
             return None
-        if ccfg["type"] != "cpc":
-            raise UserError(f"contrastive.type {ccfg['type']!r}; valid: cpc, none")
         loss = cls(features_dim, ccfg["proj_hidden"], ccfg["proj_dim"], ccfg["pred_hidden"], ccfg["max_offset"],
                    ccfg["max_anchors"])
         loss.coef = ccfg.get("coef", 1.0)

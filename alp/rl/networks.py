@@ -11,7 +11,6 @@ from pathlib import Path
 
 import torch.nn as nn
 
-from alp.errors import UserError
 from alp.models.backbone import Backbone, build_backbone
 from alp.models.policy import ActorCritic
 from alp.rl.aux_losses import build_aux_losses
@@ -39,11 +38,7 @@ def build_networks(cfg: dict) -> Networks:
     """All trainable pieces of a method, from the config alone (no environment needed)."""
     bcfg = cfg["model"]["backbone"]
     make_backbone = lambda: build_backbone(bcfg["arch"], bcfg["width"], bcfg["norm"], bcfg["input_pool"])  # noqa
-    method = cfg["method"]
-    if method["policy"] not in ("learned", "random", "map"):
-        raise UserError(f"method.policy {method['policy']!r}; valid: learned, random, map")
-    if cfg["model"]["core"] not in ActorCritic.CORES:
-        raise UserError(f"model.core {cfg['model']['core']!r}; valid: {', '.join(ActorCritic.CORES)}")
+    method = cfg["method"]  # method.policy, model.core and the rules between keys: the schema's checks
     policy_backbone = make_backbone()
     ac = ActorCritic(policy_backbone, NUM_ACTIONS, cfg["model"]["hidden_size"], cfg["model"]["action_embed_dim"],
                      detach_backbone=not method["pg_to_backbone"], core=cfg["model"]["core"])
@@ -52,21 +47,10 @@ def build_networks(cfg: dict) -> Networks:
     # are made in this order (policy, IDM's own, the reward's), so the seeded weights stay the same
     aux = build_aux_losses(cfg, policy_backbone.features_dim, make_backbone)
     reward_model = build_reward_model(cfg["reward"], policy_backbone.features_dim, make_backbone, policy_backbone)
-    rep = method["representation"]
-    if rep == "none":  # map_explorer: no representation is learned, downstream starts from scratch/ImageNet
-        representation = None
-    elif rep == "policy":
-        representation = policy_backbone
-    elif rep == "reward":
-        if reward_model is None or getattr(reward_model, "encoder", None) is None:
-            raise UserError("method.representation=reward needs reward.encoder=own")
-        representation = reward_model.encoder
-    elif rep == "idm":
-        if "idm" not in aux or aux["idm"].encoder is None:
-            raise UserError("method.representation=idm needs idm.enabled=true and idm.encoder=own")
-        representation = aux["idm"].encoder
-    else:
-        raise UserError(f"method.representation {rep!r}; valid: policy, reward, idm, none")
+    # the backbone repr.pt holds; the schema's rules make sure it exists (reward: reward.encoder=own,
+    # idm: idm.enabled with idm.encoder=own). none (map_explorer): no representation is learned
+    representation = {"none": None, "policy": policy_backbone, "reward": getattr(reward_model, "encoder", None),
+                      "idm": getattr(aux.get("idm"), "encoder", None)}[method["representation"]]
     return Networks(ac, aux, reward_model, representation)
 
 

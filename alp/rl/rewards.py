@@ -32,7 +32,6 @@ from alp.rl.contrastive import MomentumEncoder
 
 # reward.type -> the class that builds that reward model (``register_reward``); "none": no model
 REWARDS: dict[str, type] = {}
-ENCODERS = ("own", "policy", "shared", "momentum")  # reward.encoder
 MOMENTUM = 0.95  # reward.momentum's default (encoder=momentum)
 
 
@@ -191,10 +190,8 @@ class RNDReward(nn.Module):
         if cfg["encoder"] == "momentum":  # contrastive ALP (appendix C): the reward reads a momentum copy
             return MomentumRNDReward(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], policy_backbone,
                                      cfg.get("momentum", MOMENTUM))
-        if cfg["encoder"] == "shared":
-            # the RND error on a trained backbone can be driven to 0 by making its features constant
-            raise UserError("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
-                            "valid for rnd: own, policy")
+        # encoder=shared is refused by the schema for rnd (the RND error on a trained backbone can be
+        # driven to 0 by making its features constant)
         own = cfg["encoder"] == "own"
         enc = make_backbone() if own else None
         target = make_backbone() if own else None
@@ -390,11 +387,7 @@ def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backb
                        generator: torch.Generator | None = None) -> nn.Module | None:
     """The reward model of the ``reward:`` section ``cfg`` (None for ``type: none``), built by its
     class in ``REWARDS``; ``make_backbone()`` builds a fresh backbone."""
-    kind = cfg["type"]
+    kind = cfg["type"]  # one of REWARDS or none, and reward.encoder one of four: the schema's checks
     if kind == "none":
         return None
-    if kind not in REWARDS:
-        raise UserError(f"unknown reward.type {kind!r}; valid: {', '.join([*REWARDS, 'none'])}")
-    if cfg["encoder"] not in ENCODERS:
-        raise UserError(f"reward.encoder {cfg['encoder']!r}; valid: {', '.join(ENCODERS)}")
     return REWARDS[kind].from_config(cfg, features_dim, make_backbone, policy_backbone, generator)
