@@ -337,3 +337,16 @@ def test_start_rule_puts_an_object_in_view_and_leaves_uniform_starts_alone(env_f
     assert seen_empty >= 1  # uniform starts do face empty views: the rule is what made the difference
     with pytest.raises(UserError, match="start_min_instances"):
         env_factory(scenes=["MAP01"], labels=False, start_min_instances=1)
+
+
+def test_resolutions_are_parsed_by_one_function():
+    """``env.resolution`` and ``env.obs_size`` (WxH) go through ``parse_wxh``; the engine's list
+    of screen sizes sorts by it."""
+    from alp.envs.vizdoom_game import parse_wxh, resolutions
+
+    assert parse_wxh("160x120") == (160, 120) and parse_wxh("128X72") == (128, 72)
+    for bad in ("160", "1x2x3", "wide x tall"):
+        with pytest.raises(ValueError):
+            parse_wxh(bad)
+    names = sorted(resolutions(), key=parse_wxh)
+    assert "160x120" in names and [parse_wxh(n) for n in names] == sorted(parse_wxh(n) for n in names)

@@ -33,7 +33,7 @@ from PIL import Image
 from alp.envs.geometry_cache import load_geometry
 from alp.envs.labels import MIN_BOX_SIDE, MIN_FILL, depth_metres, instance_labels
 from alp.envs.scenes import resolve_scenes
-from alp.envs.vizdoom_game import make_game, new_episode
+from alp.envs.vizdoom_game import make_game, new_episode, parse_wxh
 from alp.protocol import (  # noqa: F401 - ACTION_NAMES re-exported
     ACTION_NAMES, EPISODE_STEPS, FORWARD, FORWARD_UNITS, TURN_DEGREES, TURN_LEFT, TURN_RIGHT,
 )
@@ -135,13 +135,13 @@ class DoomEnv(gym.Env):
             raise UserError(f"env.start_min_instances={start_min_instances} needs env.labels=true (it counts "
                             "labelled instances in view)")
         self.start_min_instances = int(start_min_instances)
-        w, h = (int(v) for v in resolution.lower().split("x"))
+        w, h = parse_wxh(resolution)
         # obs_size: the RGB observation resized from the render resolution (Sample Factory's
         # 160x120 -> 128x72), done here so a vector env's workers share the work.
         self.obs_size = None
         if obs_size:
             try:
-                w, h = (int(v) for v in str(obs_size).lower().split("x"))
+                w, h = parse_wxh(obs_size)
             except ValueError:
                 raise UserError(f"env.obs_size {obs_size!r}; valid: WxH such as 128x72, or null") from None
             if self.labels:

@@ -12,6 +12,13 @@ from alp.envs.scenes import SceneSpec
 from alp.errors import UserError
 
 
+def parse_wxh(text: str) -> tuple[int, int]:
+    """``"160x120"`` -> ``(160, 120)``: width and height in pixels (the one parser of ``env.resolution``
+    and ``env.obs_size``, whose form the schema checks); ValueError for anything else."""
+    w, h = str(text).lower().split("x")
+    return int(w), int(h)
+
+
 def resolutions() -> dict[str, "vzd.ScreenResolution"]:
     return {name[4:].lower(): getattr(vzd.ScreenResolution, name)
             for name in dir(vzd.ScreenResolution) if name.startswith("RES_")}
@@ -57,7 +64,7 @@ def make_game(spec: SceneSpec, resolution: str = "160x120", depth: bool = True, 
     """
     res = resolutions()
     if resolution.lower() not in res:
-        raise UserError(f"unknown resolution {resolution!r}; valid: {', '.join(sorted(res, key=lambda r: int(r.split('x')[0])))}")
+        raise UserError(f"unknown resolution {resolution!r}; valid: {', '.join(sorted(res, key=parse_wxh))}")
     g = vzd.DoomGame()
     prepared, _ = prepare_wad(spec.wad_path, spec.iwad, tuple(obstacles))
     # Absolute paths: the engine runs in engine_home(), not in this process's working directory.
