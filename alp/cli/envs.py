@@ -33,8 +33,8 @@ def _collect_eval(args) -> int:
     cfg["images_per_scene"]["test" if split == "test" else "train"] = n
     info = {"description": f"alp evaluation set, {scene_label(scenes)} ({len(names)} maps)", "config": cfg, "split": split,
             "scenes_used": names, "images_per_scene": n}
-    path = collect_eval(cfg["env"], names, n, out, seed=int(cfg["seed"]), resume=args.resume, info=info,
-                        min_instances=int(cfg["min_instances"]), max_draws=int(cfg["max_draws"]))
+    path = collect_eval(cfg["env"], names, n, out, seed=cfg["seed"], resume=args.resume, info=info,
+                        min_instances=cfg["min_instances"], max_draws=cfg["max_draws"])
     save_config(cfg, path / "config.yaml")
     print(f"dataset written: {path} ({scene_label(scenes)}, {n} images per scene)")
     if args.show:

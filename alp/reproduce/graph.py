@@ -65,6 +65,7 @@ def source_hash(kind: str) -> str:
 
 def learner_threads(cfg: dict) -> int:
     """Torch threads a pretraining config's update runs on (0: torch's default, all cores)."""
+    # an SSL config has neither key (0); ``or`` so that learner_threads 0 falls back to torch_threads
     return int(cfg.get("learner_threads") or cfg.get("torch_threads") or 0)
 
 

@@ -58,7 +58,7 @@ def policy_from_run(run_dir: Path, cfg: dict, checkpoint: str):
 
     if cfg["method"]["policy"] in ("random", "map"):  # no network acts (map: see evaluate_policy)
         return None
-    torch.manual_seed(int(cfg["seed"]))  # as Pretrainer, right before build_networks
+    torch.manual_seed(cfg["seed"])  # as Pretrainer, right before build_networks (cfg: run_config's, typed)
     nets = build_networks(cfg)
     if checkpoint == "final":
         path = run_dir / CHECKPOINT
@@ -88,7 +88,7 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     if not cfg_path.exists():
         raise UserError(f"no config.yaml in {run_dir}; valid: a run dir of `alp pretrain`")
     cfg = run_config(cfg_path)
-    torch.set_num_threads(int(cfg.get("torch_threads") or 1))  # batch-1 steps: more threads only contend
+    torch.set_num_threads(cfg.get("torch_threads") or 1)  # batch-1 steps: more threads only contend
     ac = policy_from_run(run_dir, cfg, checkpoint)
     explorers = None
     if cfg["method"]["policy"] == "map":  # the occupancy-map explorer has no checkpointed weights
