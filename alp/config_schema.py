@@ -360,7 +360,7 @@ class Explorer(Section):
 
 class Speed(Section):
     # bf16 autocast of the update's backbone and IDM passes where the CPU has AMX or avx512_bf16
-    # (alp.rl.precision; fp32 elsewhere, with a note). Unset: fp32; optional for the cache keys.
+    # (alp.models.precision; fp32 elsewhere, with a note). Unset: fp32; optional for the cache keys.
     bf16: Optional[Bool] = None
 
     @model_validator(mode="before")
@@ -595,6 +595,7 @@ class TrainCommon(Section):
     hflip: Prob
     clip_grad: Float(ge=0)
     amp: Bool
+    bf16: Bool
     val_fraction: Float(ge=0, lt=1)
     val_max_images: Int(ge=1, null=True)
     val_every: Every

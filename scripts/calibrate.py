@@ -50,13 +50,15 @@ POINTS: dict[str, tuple[str, list[str]]] = {
     # 2x upscaled input (sprites 10-60 px instead of 5-30), anchors scaled with it: the small-object trick
     "d-s4000-up2": ("detect", ["train.max_steps=4000", "train.val_every=1000", "model.min_size=240",
                                "model.max_size=320", "model.anchor_sizes=[16,32,64,128,256]"]),
+    # bf16 autocast of the training step (1.32x CPU time per step measured side by side, 1 thread)
+    "d-s4000-bf16": ("detect", ["train.max_steps=4000", "train.val_every=1000", "train.bf16=true"]),
     "depth-s1500": ("depth", ["train.max_steps=1500"]),
     "depth-s6000": ("depth", ["train.max_steps=6000", "train.val_every=1000"]),
     "depth-s6000-silog": ("depth", ["train.max_steps=6000", "train.val_every=1000", "train.loss=silog"]),
 }
 ORDER = ["d-s2000", "d-s4000-lean", "depth-s1500", "d-s8000", "d-s4000", "depth-s6000", "d-s4000-w0.25",
          "d-s4000-anchors4", "d-s8000-lean", "d-s4000-lr0.04", "d-s800", "d-s4000-gn", "d-s2000-b8",
-         "depth-s6000-silog", "d-s16000", "d-s4000-up2"]
+         "depth-s6000-silog", "d-s16000", "d-s4000-up2", "d-s4000-bf16"]
 assert sorted(ORDER) == sorted(POINTS)
 
 

@@ -197,6 +197,38 @@ def test_resume_continues_from_checkpoint(tmp_path):
         _toy_fit(tmp_path / "c", max_steps=2, resume=True)
 
 
+def test_bf16_fit_runs_convolutions_in_bf16_and_keeps_fp32_weights(tmp_path, monkeypatch):
+    """``fit(bf16=True)`` on a CPU with native bf16 (faked where this one has none: autocast runs
+    on any CPU) autocasts the step: a convolution outputs bf16, the weights and the optimizer stay
+    fp32. ``bf16=False`` is the plain fp32 step (the cpu grid's fine-tunes)."""
+    import alp.models.precision as precision
+
+    if not precision.cpu_bf16_flags():
+        monkeypatch.setattr(precision, "cpu_bf16_flags", lambda cpuinfo=None: ["avx512_bf16"])
+    seen = {}
+    for bf16 in (False, True):
+        torch.manual_seed(0)
+        model = nn.Sequential(nn.Conv2d(3, 4, 3), nn.Flatten(), nn.LazyLinear(1))
+        model(torch.zeros(1, 3, 6, 6))
+        dtypes = set()
+        model[0].register_forward_hook(lambda m, i, o: dtypes.add(o.dtype))
+        opt = torch.optim.SGD(model.parameters(), lr=0.01)
+        sched = engine.build_scheduler(opt, {"max_steps": 3, "warmup_steps": 0, "warmup_factor": 1.0,
+                                             "schedule": "constant"})
+
+        def batches(epoch, skip=0):
+            g = torch.Generator().manual_seed(1)
+            for e in itertools.count(epoch):
+                yield e, torch.randn(2, 3, 6, 6, generator=g)
+
+        engine.fit(model, opt, sched, lambda m, x: {"loss": m(x).float().pow(2).mean(), "n_images": 2}, batches,
+                   run_dir=tmp_path / str(bf16), config={}, max_steps=3, device=CPU, bf16=bf16, progress=False)
+        assert all(p.dtype == torch.float32 for p in model.parameters())
+        seen[bf16] = (dtypes, [p.detach().clone() for p in model.parameters()])
+    assert seen[False][0] == {torch.float32} and seen[True][0] == {torch.bfloat16}
+    assert not all(torch.equal(a, b) for a, b in zip(seen[False][1], seen[True][1]))  # bf16 rounds differently
+
+
 class ListDataset(torch.utils.data.Dataset):
     def __init__(self, items):
         self.items = items

@@ -140,7 +140,7 @@ CPUINFO = "processor\t: 0\nflags\t\t: fpu sse2 avx2 {extra}\n\nprocessor\t: 1\nf
 
 
 def test_bf16_is_detected_from_the_cpu_flags_and_falls_back_to_fp32_with_a_note(capsys):
-    from alp.rl.precision import autocast_device, cpu_bf16_flags
+    from alp.models.precision import autocast_device, cpu_bf16_flags
 
     cpu = torch.device("cpu")
     assert cpu_bf16_flags(CPUINFO.format(extra="avx512f avx512_bf16")) == ["avx512_bf16"]
@@ -156,7 +156,7 @@ def test_bf16_is_detected_from_the_cpu_flags_and_falls_back_to_fp32_with_a_note(
 def test_bf16_update_runs_the_backbone_in_bf16_and_the_heads_in_fp32(tmp_path, monkeypatch):
     """With speed.bf16 on a CPU that has it (the flags are faked where it does not: autocast
     itself runs on any CPU), the update's convolutions output bf16 and the policy's heads fp32."""
-    import alp.rl.precision as precision
+    import alp.models.precision as precision
 
     if not precision.cpu_bf16_flags():
         monkeypatch.setattr(precision, "cpu_bf16_flags", lambda cpuinfo=None: ["avx512_bf16"])

@@ -61,7 +61,7 @@ reward:
   temperature: 0.07
 speed: {}
   # bf16: true          # optional (unset: false): bf16 autocast of the update's backbone and IDM passes, on CPUs
-                        # with AMX or avx512_bf16 (fp32 elsewhere, with a note; alp/rl/precision.py)
+                        # with AMX or avx512_bf16 (fp32 elsewhere, with a note; alp/models/precision.py)
 collect:
   enabled: true
   images_per_scene: 10000  # paper: 10,000 labelled images per train scene... sampled 100 times

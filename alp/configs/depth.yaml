@@ -35,6 +35,7 @@ train:
   hflip: 0.5
   clip_grad: 1.0
   amp: true
+  bf16: false          # as detect.yaml's
   val_fraction: 0.1
   val_max_images: 500
   val_every: 2000

@@ -49,6 +49,8 @@ train:
   filter_empty: true     # train only on images with an instance (detectron2's default); validation keeps all
   clip_grad: 0.0         # max gradient norm; 0 = off
   amp: true              # mixed precision, CUDA only
+  bf16: false            # bf16 autocast of the training step on CPUs with native bf16 (amx_bf16 or
+                         # avx512_bf16; fp32 elsewhere, with a note): alp/models/precision.py, docs/calibration.md
   val_fraction: 0.1      # share of the training data held out to pick the checkpoint (0 = keep the last)
   val_max_images: 500
   val_every: 5000        # steps between validations (and at the end)

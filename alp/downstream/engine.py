@@ -22,6 +22,7 @@ from torch.utils.data import DataLoader, Dataset, Subset
 from alp.errors import UserError
 from alp.fileio import atomic_torch_save
 from alp.models.load import load_body_state_dict, torch_load, unwrap_state_dict  # noqa: F401  (their home is alp.models)
+from alp.models.precision import autocast_device
 from alp.provenance import code_version  # noqa: F401  (re-exported: results record it)
 
 # ----------------------------------------------------------------------------- init
@@ -213,7 +214,7 @@ def fit_options(tc: dict, train, collate: Callable) -> dict:
                                                              int(tc["workers"]), int(tc["seed"]), epoch, skip),
             "max_steps": int(tc["max_steps"]), "val_every": int(tc["val_every"]),
             "ckpt_every": int(tc["ckpt_every"]), "log_every": int(tc["log_every"]), "amp": bool(tc["amp"]),
-            "clip_grad": float(tc["clip_grad"])}
+            "bf16": bool(tc["bf16"]), "clip_grad": float(tc["clip_grad"])}
 
 
 # Longer than 80 lines on purpose: everything an exact resume must capture (step, epoch and
@@ -222,7 +223,7 @@ def fit_options(tc: dict, train, collate: Callable) -> dict:
 def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: Callable, batches: Callable,
         *, run_dir: str | os.PathLike, config: dict, max_steps: int, device: torch.device,
         validate_fn: Callable[[nn.Module], dict] | None = None, score_key: str = "score",
-        val_every: int = 0, ckpt_every: int = 0, log_every: int = 20, amp: bool = True,
+        val_every: int = 0, ckpt_every: int = 0, log_every: int = 20, amp: bool = True, bf16: bool = False,
         clip_grad: float = 0.0, resume: bool = False, progress: bool = True, task: str = "") -> dict:
     """Train ``model`` for ``max_steps`` optimizer steps and write the run's files.
 
@@ -243,6 +244,8 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
     ckpt_path = run_dir / "checkpoints" / "last.pt"
     model_path = run_dir / "model.pt"
     use_amp = bool(amp) and device.type == "cuda"
+    # bf16 on a CPU: autocast's bf16 needs no loss scaling (bf16 keeps fp32's exponent range)
+    cpu_bf16 = not use_amp and device.type == "cpu" and autocast_device(device, bool(bf16)) == "cpu"
     scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
     step, epoch, best = 0, 0, {"score": -math.inf, "step": None, "metrics": None}
     used = 0  # batches of `epoch` used so far
@@ -302,7 +305,8 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
             e, batch = next(it)
             used = used + 1 if e == epoch else 1
             epoch = e
-            with torch.autocast(device_type=device.type, enabled=use_amp):
+            with torch.autocast(device_type=device.type, enabled=use_amp or cpu_bf16,
+                                dtype=torch.bfloat16 if cpu_bf16 else None):
                 out = loss_fn(model, batch)
             loss = out["loss"]
             if not torch.isfinite(loss):

@@ -268,7 +268,10 @@ class Planner:
             return self.nodes[name]
         overrides = [*self.ov.get("finetune", []), *self.ov.get(task, []), *(table.finetune if own else ()),
                      f"train.seed={seed}"]
-        cfg = _strip(load_config(task, self.scale, overrides), "data", "init", "init_file")
+        cfg = load_config(task, self.scale, overrides)
+        # train.bf16 (added after the cpu grid was published) enters the key only when on, so the
+        # fine-tunes finished before it keep their keys and stay served
+        cfg = _strip(cfg, "data", "init", "init_file", *(() if cfg["train"]["bf16"] else ("train.bf16",)))
         dnode = self.pretrain_node(data, seed)
         deps, inputs = [dnode.name], {"data": dnode.key}
         if rep in T.FIXED_REPRESENTATIONS:

@@ -15,7 +15,7 @@ from alp.rl import distributed as ddp
 from alp.rl.rewards import RewardNormalizer, RewardTrainer
 from alp.rl.networks import Networks
 from alp.rl.ppo import PPO
-from alp.rl.precision import autocast_device
+from alp.models.precision import autocast_device
 from alp.rl.returns import gae
 from alp.rl.storage import RolloutStorage
 

@@ -41,7 +41,7 @@ class PPO:
                  normalize_advantages: bool = False, autocast_device: str | None = None, clip: float = 0.1,
                  lr_anneal: bool = False, clip_anneal: bool = False):
         self.actor_critic = actor_critic
-        # speed.bf16 (alp.rl.precision): the backbone's and the auxiliary losses' passes run under
+        # speed.bf16 (alp.models.precision): the backbone's and the auxiliary losses' passes run under
         # bf16 autocast on this device type; the recurrent core, the heads and PPO's loss stay fp32.
         self.autocast_device = autocast_device
         # Standardising each minibatch's advantages removes their common offset: with raw
