@@ -268,7 +268,7 @@ def _partial_dataset_problem(data: Path) -> tuple[str, str] | None:
     """(file, what is wrong) when a partial dataset cannot be resumed: a status.json or a journal
     line before the last that does not parse (the last may be torn by a kill: the writer drops it).
     alp.reproduce may not import alp.data (docs/architecture.md), hence this small mirror of the
-    reader's rule in ``CocoWriter._read_journal``."""
+    reader's rule in ``alp.data.coco.journal.read_journal``."""
     try:
         if (data / "status.json").exists():
             json.loads((data / "status.json").read_text())
