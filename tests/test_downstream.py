@@ -9,7 +9,7 @@ import torch
 import torch.nn as nn
 
 from alp.config import load_config
-from alp.downstream import engine
+from alp.downstream import loader, loop, schedule, weights
 from alp.downstream.api import evaluate_model, finetune, load_trained
 from alp.downstream.depth import depth_model_from_config, evaluate_depth, resize_batch
 from alp.data.transforms import hflip
@@ -89,10 +89,10 @@ def test_backbone_shape_is_taken_from_repr_metadata(tmp_path):
     torch.save({"state_dict": build_backbone("resnet18", width=0.5).export_state_dict(), "arch": "resnet18",
                 "width": 0.5, "norm": "bn"}, path)
     cfg = det_cfg(f"init={path}")
-    assert engine.adopt_init_backbone(cfg) == [f"model.width=0.5 (from {path}; config had 0.125)"]
+    assert weights.adopt_init_backbone(cfg) == [f"model.width=0.5 (from {path}; config had 0.125)"]
     maskrcnn_from_config(cfg)  # loads strictly
     cfg = det_cfg(f"init={path}", "model.width=0.25")
-    assert engine.adopt_init_backbone(cfg, explicit={"width"}) == [] and cfg["model"]["width"] == 0.25
+    assert weights.adopt_init_backbone(cfg, explicit={"width"}) == [] and cfg["model"]["width"] == 0.25
 
 
 def test_imagenet_init(tmp_path):
@@ -131,14 +131,14 @@ def test_hflip_boxes_masks_depth():
 
 def test_lr_schedule():
     kw = dict(max_steps=100, warmup_steps=10, warmup_factor=0.1)
-    assert engine.lr_lambda(0, schedule="cosine", **kw) == pytest.approx(0.1)
-    assert engine.lr_lambda(5, schedule="cosine", **kw) == pytest.approx(0.55 * 0.5 * (1 + math.cos(math.pi * .05)))
-    assert engine.lr_lambda(50, schedule="cosine", **kw) == pytest.approx(0.5)
-    assert engine.lr_lambda(100, schedule="cosine", **kw) == pytest.approx(0.0)
+    assert schedule.lr_lambda(0, schedule="cosine", **kw) == pytest.approx(0.1)
+    assert schedule.lr_lambda(5, schedule="cosine", **kw) == pytest.approx(0.55 * 0.5 * (1 + math.cos(math.pi * .05)))
+    assert schedule.lr_lambda(50, schedule="cosine", **kw) == pytest.approx(0.5)
+    assert schedule.lr_lambda(100, schedule="cosine", **kw) == pytest.approx(0.0)
     step = dict(schedule="step", milestones=[0.5, 0.8], gamma=0.1, **kw)
-    assert [engine.lr_lambda(s, **step) for s in (20, 50, 79, 80)] == pytest.approx([1, 0.1, 0.1, 0.01])
+    assert [schedule.lr_lambda(s, **step) for s in (20, 50, 79, 80)] == pytest.approx([1, 0.1, 0.1, 0.01])
     with pytest.raises(UserError, match="cosine, step"):
-        engine.lr_lambda(0, schedule="linear", **kw)
+        schedule.lr_lambda(0, schedule="linear", **kw)
 
 
 def _toy_fit(run_dir, *, max_steps, nan_at=None, resume=False, ckpt_every=2):
@@ -146,7 +146,7 @@ def _toy_fit(run_dir, *, max_steps, nan_at=None, resume=False, ckpt_every=2):
     model = nn.Linear(3, 1)
     opt = torch.optim.SGD(model.parameters(), lr=0.1)
     tcfg = {"max_steps": max_steps, "warmup_steps": 0, "warmup_factor": 1.0, "schedule": "constant"}
-    sched = engine.build_scheduler(opt, tcfg)
+    sched = schedule.build_scheduler(opt, tcfg)
     x = torch.randn(8, 3)
     calls = {"n": 0, "seen": []}
 
@@ -165,7 +165,7 @@ def _toy_fit(run_dir, *, max_steps, nan_at=None, resume=False, ckpt_every=2):
                 g = torch.Generator().manual_seed(100 * e + i)
                 yield e, {"id": (e, i), "x": torch.randn(8, 3, generator=g)}
 
-    res = engine.fit(model, opt, sched, loss_fn, batches, run_dir=run_dir, config={"task": "toy"},
+    res = loop.fit(model, opt, sched, loss_fn, batches, run_dir=run_dir, config={"task": "toy"},
                      max_steps=max_steps, device=CPU, ckpt_every=ckpt_every, resume=resume, progress=False,
                      validate_fn=lambda m: {"score": -float(((m(x) - 1) ** 2).mean())})
     res["seen"] = calls["seen"]
@@ -173,7 +173,7 @@ def _toy_fit(run_dir, *, max_steps, nan_at=None, resume=False, ckpt_every=2):
 
 
 def test_nonfinite_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
-    with pytest.raises(engine.TrainingDiverged) as e:
+    with pytest.raises(loop.TrainingDiverged) as e:
         _toy_fit(tmp_path, max_steps=10, nan_at=6)
     msg = str(e.value)
     assert "non-finite loss at step 6" in msg and "last.pt (step 4)" in msg
@@ -213,7 +213,7 @@ def test_bf16_fit_runs_convolutions_in_bf16_and_keeps_fp32_weights(tmp_path, mon
         dtypes = set()
         model[0].register_forward_hook(lambda m, i, o: dtypes.add(o.dtype))
         opt = torch.optim.SGD(model.parameters(), lr=0.01)
-        sched = engine.build_scheduler(opt, {"max_steps": 3, "warmup_steps": 0, "warmup_factor": 1.0,
+        sched = schedule.build_scheduler(opt, {"max_steps": 3, "warmup_steps": 0, "warmup_factor": 1.0,
                                              "schedule": "constant"})
 
         def batches(epoch, skip=0):
@@ -221,7 +221,7 @@ def test_bf16_fit_runs_convolutions_in_bf16_and_keeps_fp32_weights(tmp_path, mon
             for e in itertools.count(epoch):
                 yield e, torch.randn(2, 3, 6, 6, generator=g)
 
-        engine.fit(model, opt, sched, lambda m, x: {"loss": m(x).float().pow(2).mean(), "n_images": 2}, batches,
+        loop.fit(model, opt, sched, lambda m, x: {"loss": m(x).float().pow(2).mean(), "n_images": 2}, batches,
                    run_dir=tmp_path / str(bf16), config={}, max_steps=3, device=CPU, bf16=bf16, progress=False)
         assert all(p.dtype == torch.float32 for p in model.parameters())
         seen[bf16] = (dtypes, [p.detach().clone() for p in model.parameters()])
@@ -277,7 +277,7 @@ def test_evaluation_counts_images_and_handles_mixed_sizes():
     with pytest.raises(UserError, match="no images"):
         evaluate_detection(model, ListDataset([]), CPU)
     with pytest.raises(UserError, match="no images"):
-        engine.split_train_val(ListDataset([]), 0.1)
+        loader.split_train_val(ListDataset([]), 0.1)
 
 
 def test_bad_files_are_one_line_errors(tmp_path, capsys):

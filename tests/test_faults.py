@@ -364,28 +364,28 @@ def _same_weights(a: Path, b: Path) -> None:
 def test_item7_finetune_resume_mid_epoch_is_exact(eval_set, ft_full, tmp_path, monkeypatch):
     """Killed right after the step-5 checkpoint, in the middle of an epoch, the resumed run
     ends with the weights of an uninterrupted one (same batches, same flips, same samplers)."""
-    from alp.downstream import engine
+    from alp.downstream import loader, loop
     from alp.downstream.api import finetune
     from alp.downstream.detection import drop_empty
 
     cfg, full = ft_full
     tc = cfg["train"]
-    train, _ = engine.split_train_val(load_dataset_for(eval_set), float(tc["val_fraction"]), int(tc["seed"]),
+    train, _ = loader.split_train_val(load_dataset_for(eval_set), float(tc["val_fraction"]), int(tc["seed"]),
                                       tc["val_max_images"])
     per_epoch = len(drop_empty(train)) // int(tc["batch_size"])
     assert per_epoch > 1 and 5 % per_epoch, f"step 5 must fall inside an epoch ({per_epoch} batches per epoch)"
 
-    real = engine.atomic_torch_save
+    real = loop.atomic_torch_save
 
     def save_then_die(obj, path):
         real(obj, path)
         if Path(path).name == "last.pt" and obj["step"] == 5:
             raise _Killed
 
-    monkeypatch.setattr(engine, "atomic_torch_save", save_then_die)
+    monkeypatch.setattr(loop, "atomic_torch_save", save_then_die)
     with pytest.raises(_Killed):
         finetune("detect", cfg, tmp_path / "split", progress=False)
-    monkeypatch.setattr(engine, "atomic_torch_save", real)
+    monkeypatch.setattr(loop, "atomic_torch_save", real)
     killed_at = torch.load(tmp_path / "split" / "checkpoints" / "last.pt", weights_only=False)
     finetune("detect", cfg, tmp_path / "split", resume=True, progress=False)
     _same_weights(full, tmp_path / "split")

@@ -49,7 +49,8 @@ def test_loss_falls_and_heldout_accuracy_beats_chance(frames_run, tmp_path, name
     train = [m["train/loss"] for m in tr.history]
     assert np.mean(train[-10:]) < np.mean(train[:10]) - 0.3
     # repr.pt loads strictly into the downstream models' backbone
-    from alp.downstream.engine import init_state_dict, load_body_state_dict
+    from alp.downstream.weights import init_state_dict
+    from alp.models.load import load_body_state_dict
     from alp.models.backbone import build_backbone
     b = tr.cfg["model"]["backbone"]
     sd = init_state_dict(str(tmp_path / name / "repr.pt"), b["arch"], b["width"])

@@ -39,7 +39,8 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 def _cmd_finetune(args) -> int:
     from alp.config import load_config, merge, parse_overrides
     from alp.downstream.api import finetune
-    from alp.downstream.engine import adopt_init_backbone, torch_load
+    from alp.downstream.weights import adopt_init_backbone
+    from alp.models.load import torch_load
 
     task = args.task
     if args.resume:

@@ -34,7 +34,7 @@ def open_dataset(path, task: str):
 
 
 def finetune(task: str, cfg: dict, run_dir, *, resume: bool = False, progress: bool = True, dataset=None) -> dict:
-    """Train ``task`` with ``cfg`` into ``run_dir`` (config saved first); returns :func:`engine.fit`'s summary.
+    """Train ``task`` with ``cfg`` into ``run_dir`` (config saved first); returns :func:`alp.downstream.loop.fit`'s summary.
 
     The data's boxes are checked first (``CocoDataset.check_boxes``; the rest of ``alp check``'s
     checks run as each image is read). A fresh run that fails before its first checkpoint (an
@@ -44,7 +44,8 @@ def finetune(task: str, cfg: dict, run_dir, *, resume: bool = False, progress: b
     from alp.downstream.depth import finetune_depth
     from alp.downstream.detection import finetune_detection
 
-    from alp.downstream.engine import base_dataset, set_threads
+    from alp.downstream.device import set_threads
+    from alp.downstream.loader import base_dataset
 
     set_threads(cfg.get("torch_threads", 0))
     run_dir = Path(run_dir)
@@ -89,7 +90,7 @@ def load_trained(model: str | os.PathLike, device: str | torch.device = "cpu"):
     ``(task, model in eval mode, config, path)``."""
     from alp.downstream.depth import depth_model_from_config
     from alp.downstream.detection import maskrcnn_from_config
-    from alp.downstream.engine import load_body_state_dict, torch_load
+    from alp.models.load import load_body_state_dict, torch_load
 
     path = resolve_model_path(model)
     ck = torch_load(path, "model file")
@@ -141,7 +142,8 @@ def evaluate_model(model, data, *, split: str | None = None, device: str = "auto
     """Evaluate a fine-tuned model on a dataset dir; returns the result record written by ``alp evaluate``."""
     from alp.downstream.depth import evaluate_depth
     from alp.downstream.detection import evaluate_detection
-    from alp.downstream.engine import code_version, resolve_device, set_threads
+    from alp.downstream.device import resolve_device, set_threads
+    from alp.provenance import code_version
 
     dev = resolve_device(device)
     task, net, cfg, path = load_trained(model, dev)
@@ -189,7 +191,7 @@ def benchmark_finetune(task: str, cfg: dict, dataset, *, steps: int = 30, warmup
     from alp.downstream.depth import depth_model_from_config, depth_train_loss
     from alp.data.transforms import collate
     from alp.downstream.detection import maskrcnn_from_config
-    from alp.downstream.engine import resolve_device, set_threads
+    from alp.downstream.device import resolve_device, set_threads
 
     set_threads(cfg.get("torch_threads", 0))
     dev = resolve_device(str(cfg["device"]))
@@ -255,7 +257,7 @@ def show_predictions(model, data, out_png, *, num: int = 4, seed: int = 0, score
 
     from alp.downstream.depth import predict_depth
     from alp.downstream.detection import predict
-    from alp.downstream.engine import resolve_device
+    from alp.downstream.device import resolve_device
     from alp.eval.show import depth_panel, overlay_instances
 
     dev = resolve_device(device)

@@ -20,7 +20,8 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset
 
 from alp.data.transforms import collate, random_hflip
-from alp.downstream.engine import init_state_dict, load_body_state_dict
+from alp.downstream.weights import init_state_dict
+from alp.models.load import load_body_state_dict
 from alp.errors import UserError
 from alp.eval.depth_metrics import DepthAccumulator, valid_mask
 from alp.models.backbone import Backbone, ViTBackbone
@@ -242,7 +243,10 @@ def finetune_depth(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = False
 
     ``model.pt`` is the checkpoint with the lowest RMSE on a slice held out of ``dataset``.
     """
-    from alp.downstream.engine import build_scheduler, fit, fit_options, resolve_device, split_train_val
+    from alp.downstream.device import resolve_device
+    from alp.downstream.loader import split_train_val
+    from alp.downstream.loop import fit, fit_options
+    from alp.downstream.schedule import build_scheduler
 
     tc = dict(cfg["train"])
     device = resolve_device(str(cfg["device"]))

@@ -27,7 +27,9 @@ from alp.errors import UserError
 from alp.eval.coco_eval import absent_categories, coco_ap50, coco_from_images, detections_to_coco
 from alp.models.backbone import Backbone, build_resnet_body
 from alp.downstream.roi_align import FastBackwardMultiScaleRoIAlign
-from alp.downstream.engine import base_dataset, init_state_dict, load_body_state_dict
+from alp.downstream.loader import base_dataset
+from alp.downstream.weights import init_state_dict
+from alp.models.load import load_body_state_dict
 from alp.protocol import COCO_CATEGORIES, NUM_CLASSES
 
 STAGES = {"layer1": "0", "layer2": "1", "layer3": "2", "layer4": "3"}
@@ -250,7 +252,10 @@ def finetune_detection(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = F
     (``train.val_fraction``) held out of ``dataset``; the evaluation splits are never seen.
     With ``train.filter_empty`` the images without instances are left out of training.
     """
-    from alp.downstream.engine import build_scheduler, fit, fit_options, resolve_device, split_train_val
+    from alp.downstream.device import resolve_device
+    from alp.downstream.loader import split_train_val
+    from alp.downstream.loop import fit, fit_options
+    from alp.downstream.schedule import build_scheduler
 
     tc = cfg["train"]
     device = resolve_device(str(cfg["device"]))

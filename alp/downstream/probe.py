@@ -101,7 +101,7 @@ def probe_backbone(repr_: str, model: dict, *, explicit: set[str] = frozenset(),
     ``model``: ``arch``, ``width``, ``norm``, ``input_pool``; a ``repr.pt``'s metadata replaces
     them, except the keys in ``explicit`` (set by the user), which stay and must fit the weights.
     """
-    from alp.downstream.engine import load_body_state_dict, torch_load, unwrap_state_dict
+    from alp.models.load import load_body_state_dict, torch_load, unwrap_state_dict
     from alp.models.backbone import ARCHS, build_backbone
 
     model = {k: model[k] for k in BACKBONE_KEYS}
@@ -494,7 +494,8 @@ def run_probe(cfg: dict, repr_: str, data: str, evals: dict[str, str] | None = N
     image counts, seconds per phase, config and code version.
     """
     from alp.data.coco import CocoDataset
-    from alp.downstream.engine import code_version, resolve_device, set_threads
+    from alp.downstream.device import resolve_device, set_threads
+    from alp.provenance import code_version
 
     t0 = time.perf_counter()
     set_threads(cfg.get("torch_threads", 0))

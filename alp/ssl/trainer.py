@@ -41,7 +41,8 @@ def build_objective(cfg: dict) -> nn.Module:
     backbone = build_backbone(b["arch"], b["width"], b["norm"], b["input_pool"])
     # objective, init and init_file were checked at load (alp.config_schema.SSLObjective)
     if s["init"] == "imagenet":
-        from alp.downstream.engine import imagenet_state_dict, load_body_state_dict
+        from alp.downstream.weights import imagenet_state_dict
+        from alp.models.load import load_body_state_dict
         load_body_state_dict(backbone.body, imagenet_state_dict(b["arch"], b["width"], s["init_file"]),
                              "ssl.init_file")
     if s["objective"] == "simclr":
