@@ -145,7 +145,8 @@ def _toy_fit(run_dir, *, max_steps, nan_at=None, resume=False, ckpt_every=2):
     torch.manual_seed(0)
     model = nn.Linear(3, 1)
     opt = torch.optim.SGD(model.parameters(), lr=0.1)
-    tcfg = {"max_steps": max_steps, "warmup_steps": 0, "warmup_factor": 1.0, "schedule": "constant"}
+    tcfg = {"max_steps": max_steps, "warmup_steps": 0, "warmup_factor": 1.0, "schedule": "constant",
+            "milestones": [], "gamma": 0.1}
     sched = schedule.build_scheduler(opt, tcfg)
     x = torch.randn(8, 3)
     calls = {"n": 0, "seen": []}
@@ -214,7 +215,7 @@ def test_bf16_fit_runs_convolutions_in_bf16_and_keeps_fp32_weights(tmp_path, mon
         model[0].register_forward_hook(lambda m, i, o: dtypes.add(o.dtype))
         opt = torch.optim.SGD(model.parameters(), lr=0.01)
         sched = schedule.build_scheduler(opt, {"max_steps": 3, "warmup_steps": 0, "warmup_factor": 1.0,
-                                             "schedule": "constant"})
+                                             "schedule": "constant", "milestones": [], "gamma": 0.1})
 
         def batches(epoch, skip=0):
             g = torch.Generator().manual_seed(1)

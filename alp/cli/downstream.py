@@ -37,7 +37,7 @@ def _flatten(d: dict, prefix: str = "") -> dict:
 
 
 def _cmd_finetune(args) -> int:
-    from alp.config import load_config, merge, parse_overrides
+    from alp.config import check_config, load_config, merge, parse_overrides
     from alp.downstream.api import finetune
     from alp.downstream.weights import adopt_init_backbone
     from alp.models.load import torch_load
@@ -57,7 +57,8 @@ def _cmd_finetune(args) -> int:
             extra["data"] = args.data
         if args.init:
             extra["init"] = args.init
-        cfg = merge(base, extra)
+        # checked again with the new overrides: the fine-tune reads every value as the schema typed it
+        cfg = check_config(merge(base, extra), defaults=base)
         flat_new, flat_old = _flatten(cfg), _flatten(base)
         changed = [k for k in sorted(set(flat_new) | set(flat_old))
                    if flat_new.get(k) != flat_old.get(k) and k != "train.max_steps"]

@@ -194,10 +194,10 @@ def benchmark_finetune(task: str, cfg: dict, dataset, *, steps: int = 30, warmup
     from alp.downstream.device import resolve_device, set_threads
 
     set_threads(cfg.get("torch_threads", 0))
-    dev = resolve_device(str(cfg["device"]))
+    dev = resolve_device(cfg["device"])
     from torch.utils.data import Subset
 
-    bs = int(cfg["train"]["batch_size"])
+    bs = cfg["train"]["batch_size"]
     with_objects = [i for i in range(len(dataset)) if len(dataset[i][1]["labels"])][:bs] or list(range(bs))
     idx = [with_objects[i % len(with_objects)] for i in range(bs)]
     batch = collate([dataset[i] for i in idx])

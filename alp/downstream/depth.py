@@ -116,12 +116,13 @@ def depth_model_from_config(cfg: dict, load_init: bool = True, init_depth: float
                          m["vit_decoder_layers"], init_depth)
     else:
         try:
-            model = ResNetDepth(m["arch"], float(m["width"]), m["norm"], bool(m["input_pool"]),
-                                int(m["decoder_channels"]), init_depth, m.get("channels_last") is not False)
+            # float(): the width may come from an init file's metadata (adopt_init_backbone), not the schema
+            model = ResNetDepth(m["arch"], float(m["width"]), m["norm"], m["input_pool"], m["decoder_channels"],
+                                init_depth, m.get("channels_last") is not False)
         except ValueError as e:
             raise UserError(str(e)) from None
     if load_init:
-        sd = init_state_dict(str(cfg["init"]), m["arch"], float(m["width"]), cfg.get("init_file"))
+        sd = init_state_dict(cfg["init"], m["arch"], float(m["width"]), cfg.get("init_file"))  # float(): as above
         if sd is not None:
             load_body_state_dict(model.encoder_body, sd, what=f"init {cfg['init']}")
     if isinstance(model, ResNetDepth) and model.channels_last:
@@ -249,26 +250,23 @@ def finetune_depth(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = False
     from alp.downstream.schedule import build_scheduler
 
     tc = dict(cfg["train"])
-    device = resolve_device(str(cfg["device"]))
-    torch.manual_seed(int(tc["seed"]))
-    train, val = split_train_val(dataset, float(tc["val_fraction"]), int(tc["seed"]), tc.get("val_max_images"))
-    if tc.get("max_steps") is None:
-        steps_per_epoch = max(1, len(train) // int(tc["batch_size"]))
-        tc["max_steps"] = int(tc["epochs"]) * steps_per_epoch
+    device = resolve_device(cfg["device"])
+    torch.manual_seed(tc["seed"])
+    train, val = split_train_val(dataset, tc["val_fraction"], tc["seed"], tc["val_max_images"])
+    if tc["max_steps"] is None:  # null: train.epochs passes over the training slice
+        tc["max_steps"] = tc["epochs"] * max(1, len(train) // tc["batch_size"])
     model = depth_model_from_config(cfg, load_init=not resume, init_depth=None if resume else mean_depth(train))
-    if cfg["train"].get("loss") not in LOSSES:
-        raise UserError(f"unknown depth loss {cfg['train'].get('loss')!r}; valid: {', '.join(LOSSES)}")
-    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=float(tc["lr"]),
-                                  weight_decay=float(tc["weight_decay"]))
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=tc["lr"],
+                                  weight_decay=tc["weight_decay"])
     scheduler = build_scheduler(optimizer, tc)
     size = cfg.get("image_size")
     ec = cfg["eval"]
 
     def validate(m):
-        res = evaluate_depth(m, val, device, image_size=size, batch_size=int(ec["batch_size"]))
+        res = evaluate_depth(m, val, device, image_size=size, batch_size=ec["batch_size"])
         return {**res, "neg_rmse": -res["rmse"]}  # fit keeps the highest score
 
-    kind, flip = tc["loss"], float(tc["hflip"])
+    kind, flip = tc["loss"], tc["hflip"]
     return fit(model, optimizer, scheduler,
                lambda m, b: depth_train_loss(m, b, device, image_size=size, kind=kind, flip_prob=flip),
                run_dir=run_dir, config=cfg, device=device, validate_fn=validate if val is not None else None,

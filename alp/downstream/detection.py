@@ -69,8 +69,6 @@ def build_maskrcnn(arch: str = "resnet50", width: float = 1.0, norm: str = "bn",
         raise UserError(str(e)) from None
     backbone = BackboneWithFPN(body, return_layers=STAGES, in_channels_list=list(body.stage_channels),
                                out_channels=fpn_channels, extra_blocks=LastLevelMaxPool())
-    if len(anchor_sizes) != 5:
-        raise UserError(f"model.anchor_sizes needs 5 sizes (one per FPN level P2..P6), got {list(anchor_sizes)}")
     anchors = AnchorGenerator(tuple((int(s),) for s in anchor_sizes), (tuple(float(a) for a in aspect_ratios),) * 5)
     model = MaskRCNN(
         backbone, num_classes=None, min_size=min_size, max_size=max_size,
@@ -80,8 +78,6 @@ def build_maskrcnn(arch: str = "resnet50", width: float = 1.0, norm: str = "bn",
         mask_head=MaskRCNNHeads(fpn_channels, [mask_head_channels] * 4, 1),
         mask_predictor=MaskRCNNPredictor(mask_head_channels, mask_head_channels, num_classes),
         **kwargs)
-    if roi_backward not in (None, "matmul", "torchvision"):
-        raise UserError(f"model.roi_backward={roi_backward!r}; valid: matmul, torchvision")
     if roi_backward != "torchvision":
         heads = model.roi_heads
         heads.box_roi_pool = FastBackwardMultiScaleRoIAlign.like(heads.box_roi_pool)
@@ -97,10 +93,11 @@ def body_of(model: MaskRCNN) -> nn.Module:
 def maskrcnn_from_config(cfg: dict, load_init: bool = True) -> MaskRCNN:
     """Build from a resolved ``detect`` config; with ``load_init`` load ``cfg["init"]`` into the body."""
     m = {k: v for k, v in cfg["model"].items() if v is not None}  # unset options: the builder's defaults
+    # float(): the width may come from an init file's metadata (adopt_init_backbone), not the schema
     arch, width, norm, frozen = m.pop("arch"), float(m.pop("width")), m.pop("norm"), m.pop("frozen_bn")
     model = build_maskrcnn(arch, width, norm, **m)
     if load_init:
-        sd = init_state_dict(str(cfg["init"]), arch, width, cfg.get("init_file"))
+        sd = init_state_dict(cfg["init"], arch, width, cfg.get("init_file"))
         if sd is not None:
             load_body_state_dict(body_of(model), sd, what=f"init {cfg['init']}")
     if frozen:
@@ -258,26 +255,24 @@ def finetune_detection(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = F
     from alp.downstream.schedule import build_scheduler
 
     tc = cfg["train"]
-    device = resolve_device(str(cfg["device"]))
-    torch.manual_seed(int(tc["seed"]))
-    train, val = split_train_val(dataset, float(tc["val_fraction"]), int(tc["seed"]), tc.get("val_max_images"))
+    device = resolve_device(cfg["device"])
+    torch.manual_seed(tc["seed"])
+    train, val = split_train_val(dataset, tc["val_fraction"], tc["seed"], tc["val_max_images"])
     warn_missing_categories(train)
     if tc["filter_empty"]:
         train = drop_empty(train)  # the validation slice keeps its empty images, as the eval sets do
     model = maskrcnn_from_config(cfg, load_init=not resume)
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.SGD(params, lr=float(tc["lr"]), momentum=float(tc["momentum"]),
-                                weight_decay=float(tc["weight_decay"]))
+    optimizer = torch.optim.SGD(params, lr=tc["lr"], momentum=tc["momentum"], weight_decay=tc["weight_decay"])
     scheduler = build_scheduler(optimizer, tc)
     ec = cfg["eval"]
 
     def validate(m):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # absent classes in a small slice are expected
-            return evaluate_detection(m, val, device, batch_size=int(ec["batch_size"]), backend=ec["backend"])
+            return evaluate_detection(m, val, device, batch_size=ec["batch_size"], backend=ec["backend"])
 
-    flip = float(tc["hflip"])
-    return fit(model, optimizer, scheduler, lambda m, b: detection_loss(m, b, device, flip),
+    return fit(model, optimizer, scheduler, lambda m, b: detection_loss(m, b, device, tc["hflip"]),
                run_dir=run_dir, config=cfg, device=device, validate_fn=validate if val is not None else None,
                score_key="box_ap50", resume=resume, progress=progress, task="detect",
                **fit_options(tc, train, collate))

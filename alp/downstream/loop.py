@@ -32,12 +32,12 @@ class TrainingDiverged(UserError):
 
 
 def fit_options(tc: dict, train, collate: Callable) -> dict:
-    """``fit``'s keyword arguments that come straight from a config's ``train`` section."""
-    return {"batches": lambda epoch, skip=0: infinite_loader(train, int(tc["batch_size"]), collate,
-                                                             int(tc["workers"]), int(tc["seed"]), epoch, skip),
-            "max_steps": int(tc["max_steps"]), "val_every": int(tc["val_every"]),
-            "ckpt_every": int(tc["ckpt_every"]), "log_every": int(tc["log_every"]), "amp": bool(tc["amp"]),
-            "bf16": bool(tc["bf16"]), "clip_grad": float(tc["clip_grad"])}
+    """``fit``'s keyword arguments that come straight from a checked config's ``train`` section
+    (its values of the schema's types, alp.config_schema.TrainCommon)."""
+    return {"batches": lambda epoch, skip=0: infinite_loader(train, tc["batch_size"], collate, tc["workers"],
+                                                             tc["seed"], epoch, skip),
+            "max_steps": tc["max_steps"], "val_every": tc["val_every"], "ckpt_every": tc["ckpt_every"],
+            "log_every": tc["log_every"], "amp": tc["amp"], "bf16": tc["bf16"], "clip_grad": tc["clip_grad"]}
 
 
 # Longer than 80 lines on purpose: everything an exact resume must capture (step, epoch and

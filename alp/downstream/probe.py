@@ -116,6 +116,7 @@ def probe_backbone(repr_: str, model: dict, *, explicit: set[str] = frozenset(),
     if model["arch"] not in ARCHS:
         raise UserError(f"model.arch={model['arch']!r}: the probes read ResNet stage maps; valid: {', '.join(ARCHS)}")
     torch.manual_seed(int(seed))
+    # float(), bool(): width and input_pool may come from the repr.pt's metadata above, not the schema
     net = build_backbone(model["arch"], float(model["width"]), model["norm"], bool(model["input_pool"]))
     if sd is not None:
         load_body_state_dict(net.body, sd, what=f"representation {repr_}")
@@ -196,7 +197,7 @@ def extract(net: nn.Module, dataset: Dataset, cfg: dict, device, *, progress: bo
     size, layers = tuple(fc["size"]), [LAYERS.index(x) for x in fc["layers"]]
     out: dict[str, list] = {k: [] for k in ("maps", "pooled", "depth", "depth_weight", "semantic", "presence")}
     dsum, dcount = 0.0, 0
-    for images, targets in tqdm(_batches(dataset, int(fc["batch_size"]), int(fc["workers"])), desc=desc,
+    for images, targets in tqdm(_batches(dataset, fc["batch_size"], fc["workers"]), desc=desc,
                                 disable=not progress, dynamic_ncols=True):
         maps, pooled = _features(net, images, layers, size, device)
         out["maps"].append(maps)
@@ -360,17 +361,17 @@ class Heads(nn.Module):
             groups = torch.arange(len(fit["depth"])).repeat_interleave(h * w)  # the image of each row
             self.depth, self.depth_fit = fit_depth(maps, fit["depth"].flatten(), fit["depth_weight"].flatten(),
                                                    cfg["depth"]["ridge"], groups=groups,
-                                                   folds=int(cfg["depth"]["folds"]))
+                                                   folds=cfg["depth"]["folds"])
         if cfg["presence"]["enabled"]:
             pc = cfg["presence"]
             self.presence = fit_linear_classifier(self.std_pooled(fit["pooled"]), fit["presence"], NUM_CLASSES,
-                                                  multilabel=True, weight_decay=float(pc["weight_decay"]),
-                                                  steps=int(pc["steps"]))
+                                                  multilabel=True, weight_decay=pc["weight_decay"],
+                                                  steps=pc["steps"])
         if cfg["semantic"]["enabled"]:
             sc, y = cfg["semantic"], fit["semantic"].flatten()
             cw = balanced_weights(y, NUM_CLASSES + 1) if sc["balanced"] else None
             self.semantic = fit_linear_classifier(maps, y, NUM_CLASSES + 1, multilabel=False, class_weight=cw,
-                                                  weight_decay=float(sc["weight_decay"]), steps=int(sc["steps"]))
+                                                  weight_decay=sc["weight_decay"], steps=sc["steps"])
 
     @torch.no_grad()
     def predict(self, maps: torch.Tensor, pooled: torch.Tensor) -> dict:
@@ -455,7 +456,7 @@ def score(net: nn.Module, heads: Heads, dataset: Dataset, cfg: dict, device, *, 
     fc = cfg["features"]
     size, layers = tuple(fc["size"]), [LAYERS.index(x) for x in fc["layers"]]
     scorer = Scorer(heads)
-    for images, targets in tqdm(_batches(dataset, int(fc["batch_size"]), int(fc["workers"])), desc=desc,
+    for images, targets in tqdm(_batches(dataset, fc["batch_size"], fc["workers"]), desc=desc,
                                 disable=not progress, dynamic_ncols=True):
         maps, pooled = _features(net, images, layers, size, device)
         scorer.update(heads.predict(maps, pooled), targets)
@@ -499,16 +500,16 @@ def run_probe(cfg: dict, repr_: str, data: str, evals: dict[str, str] | None = N
 
     t0 = time.perf_counter()
     set_threads(cfg.get("torch_threads", 0))
-    device = resolve_device(str(cfg["device"]))
+    device = resolve_device(cfg["device"])
     evals = dict(evals or {})
     if "holdout" in evals:
         raise UserError("--eval name 'holdout' is taken by the held-out share of --data; choose another name")
     dataset = CocoDataset(data, load_depth=True)
     others = {name: CocoDataset(path, load_depth=True) for name, path in evals.items()}  # checked before the work
-    fit_idx, held_idx = split_holdout(dataset, float(cfg["data"]["holdout"]), int(cfg["data"]["split_seed"]))
+    fit_idx, held_idx = split_holdout(dataset, cfg["data"]["holdout"], cfg["data"]["split_seed"])
     if cfg["data"]["max_fit_images"]:
-        fit_idx = fit_idx[:int(cfg["data"]["max_fit_images"])]
-    net, info = probe_backbone(repr_, cfg["model"], explicit=explicit, seed=int(cfg["seed"]))
+        fit_idx = fit_idx[:cfg["data"]["max_fit_images"]]
+    net, info = probe_backbone(repr_, cfg["model"], explicit=explicit, seed=cfg["seed"])
     net.to(device)
     seconds = {}
     t = time.perf_counter()

@@ -31,8 +31,8 @@ def lr_lambda(step: int, *, max_steps: int, warmup_steps: int, warmup_factor: fl
 
 
 def build_scheduler(optimizer: torch.optim.Optimizer, tcfg: dict) -> torch.optim.lr_scheduler.LambdaLR:
-    kw = dict(max_steps=int(tcfg["max_steps"]), warmup_steps=int(tcfg["warmup_steps"]),
-              warmup_factor=float(tcfg["warmup_factor"]), schedule=tcfg["schedule"],
-              milestones=list(tcfg.get("milestones") or []), gamma=float(tcfg.get("gamma", 0.1)))
-    lr_lambda(0, **kw)  # validate the schedule name now, not at step 1
+    """LambdaLR of :func:`lr_lambda` with a checked ``train`` section's ``max_steps``,
+    ``warmup_steps``, ``warmup_factor``, ``schedule``, ``milestones`` and ``gamma`` (the schema
+    checks the schedule's name; LambdaLR calls the multiplier at step 0 as it is built)."""
+    kw = {k: tcfg[k] for k in ("max_steps", "warmup_steps", "warmup_factor", "schedule", "milestones", "gamma")}
     return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_lambda(s, **kw))
