@@ -2,7 +2,8 @@
 import subprocess
 import sys
 
-STAGE2 = ("alp.data.coco", "alp.downstream.detection", "alp.downstream.depth", "alp.downstream.probe", "alp.eval.show")
+STAGE2 = ("alp.data.coco", "alp.downstream.detection", "alp.downstream.depth", "alp.downstream.probe", "alp.downstream.loop",
+          "alp.downstream.api", "alp.eval.show")
 
 
 def test_stage2_modules_import_without_vizdoom():
