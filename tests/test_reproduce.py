@@ -157,19 +157,21 @@ def _last_run(cache: Path) -> dict:
 
 @pytest.fixture(scope="module")
 def grid(tmp_path_factory):
-    """The T3 grid run once, uninterrupted: (cache, results, the command's output)."""
+    """The T3 grid run once, uninterrupted: (cache, results, the command's output, its run record).
+
+    The run record is read here, not by the tests: the other tests of this cache run more
+    commands on it, each writing ``last_run.json``, in whatever order the tests run."""
     base = tmp_path_factory.mktemp("grid")
     cache, results = base / "cache", base / "results"
     r = _alp(*GRID, "--cache", str(cache), "--results", str(results), *SMALL)
     assert "Report: " in r.stdout
-    return cache, results, r.stdout + r.stderr
+    return cache, results, r.stdout + r.stderr, _last_run(cache)
 
 
 def test_grid_runs_then_is_served_from_the_cache(grid):
-    cache, results, first = grid
+    cache, results, first, run = grid
     n = len(T3_NODES)
     assert f"{n} nodes, 0 from the cache, {n} to run" in first
-    run = _last_run(cache)
     assert set(run["executed"]) == T3_NODES and not run["failed"] and not run["cached"]
     report = (results / "report.md").read_text()
     row = next(ln for ln in report.splitlines() if ln.startswith("| RND-ALP |"))
@@ -204,7 +206,7 @@ def test_grid_runs_then_is_served_from_the_cache(grid):
 
 
 def test_changed_config_redoes_exactly_its_dependents(grid, tmp_path):
-    cache, _, _ = grid
+    cache, _, _, _ = grid
     _alp(*GRID, "--cache", str(cache), "--results", str(tmp_path / "results"), *SMALL, "depth.train.lr=0.003")
     run = _last_run(cache)
     assert set(run["executed"]) == {n for n in T3_NODES if n.startswith(("finetune/depth", "evaluate/depth"))}
@@ -220,7 +222,7 @@ ONE_ROW = ["--scale", "smoke", "--only", "T4", "--methods", "rnd_alp", "--jobs",
 def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path, node_start):
     """SIGKILL the launcher while its pretraining node runs (the node stops with it, by the kernel's
     parent-death signal when fresh, by a pidfd watch when forked), then rerun: the same report."""
-    cache_ref, _, _ = grid
+    cache_ref, _, _, _ = grid
     _alp(*ONE_ROW, "--cache", str(cache_ref), "--results", str(tmp_path / "reference"), *SMALL)
     assert _last_run(cache_ref)["executed"] == []  # all 7 nodes were in the T3 grid
     results_ref = tmp_path / "reference"
@@ -311,7 +313,7 @@ def test_fresh_node_processes_compute_what_forked_ones_do(tmp_path):
 
 def test_ray_launcher_runs_the_changed_nodes_on_a_local_cluster(grid, tmp_path):
     pytest.importorskip("ray", reason="optional: pip install -e '.[ray]'")
-    cache, _, _ = grid
+    cache, _, _, _ = grid
     r = _alp(*ONE_ROW, "--cache", str(cache), "--results", str(tmp_path / "results"), "--launcher", "ray",
              *SMALL[:1], "collect_eval.images_per_scene.test=3", *SMALL[2:])  # argparse takes overrides as one group
     run = _last_run(cache)
