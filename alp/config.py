@@ -86,21 +86,25 @@ def _resolve(name_or_path: str, scale: str | None, relative_to: Path | None = No
         data = merge(parent, data, strict=False)  # a child may add keys (e.g. contrastive:)
     if scale is not None:
         try:
-            data = merge(data, scales.get(scale) or {}, path=f"scales.{scale}")
+            data = merge(data, scales.get(scale) or {}, path=f"scales.{scale}", optional=_optional_keys(data))
         except ConfigError as e:
             raise ConfigError(f"config {path.name}: {e}") from None
     return data
 
 
-def merge(base: dict, update: dict, path: str = "", strict: bool = True) -> dict:
-    """Return ``base`` updated recursively by ``update``; with ``strict``, keys must exist."""
+def merge(base: dict, update: dict, path: str = "", strict: bool = True, optional: frozenset = frozenset(),
+          _rel: str = "") -> dict:
+    """Return ``base`` updated recursively by ``update``; with ``strict``, keys must exist, or be
+    among ``optional`` (dotted paths from the root of ``base``: keys the schema knows but a
+    shipped config leaves unset, such as ``speed.bf16``)."""
     out = copy.deepcopy(base)
     for key, val in update.items():
         where = f"{path}.{key}" if path else key
-        if strict and key not in out:
+        rel = f"{_rel}.{key}" if _rel else key
+        if strict and key not in out and rel not in optional:
             raise ConfigError(f"unknown config key {where!r}; valid keys here: {', '.join(sorted(out)) or '(none)'}")
         if isinstance(val, dict) and isinstance(out.get(key), dict):
-            out[key] = merge(out[key], val, where, strict)
+            out[key] = merge(out[key], val, where, strict, optional, rel)
         else:
             out[key] = copy.deepcopy(val)
     return out
@@ -156,6 +160,15 @@ def load_config(name_or_path: str, scale: str | None = None, overrides: Iterable
     cfg["name"] = cfg.get("name") or Path(name_or_path).stem
     cfg["scale"] = scale if scale is not None else cfg.get("scale")  # a saved config.yaml keeps its scale
     return check_config(cfg, defaults=before)
+
+
+def _optional_keys(cfg: dict) -> frozenset:
+    """Dotted paths of the keys that ``cfg``'s schema declares optional (default unset), which
+    a scale block may set although the config it overlays leaves them out."""
+    from alp.config_schema import optional_keys, schema_for
+
+    schema = schema_for(cfg)
+    return optional_keys(schema) if schema is not None else frozenset()
 
 
 def add_reward_type(name: str) -> None:

@@ -16,7 +16,9 @@ Scalar types are strict, as the old override check was: an integer key takes a w
 (``1e6`` becomes 1000000; ``1.5`` and ``true`` are refused), a number key any number but a
 bool, a bool key only true or false, a choice key one of its listed values.
 """
+import functools
 import re
+import typing
 from typing import Annotated, Any, Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, PlainValidator, model_validator
@@ -394,6 +396,10 @@ class PretrainLog(Section):
     map_every: Every
     progress: Bool
     replay_on_resume: Bool
+    # optional (unset: none): frame counts at which the representation is also exported as
+    # snapshots/repr-FRAMES.pt, for a budget study from one run (docs/stage1.md)
+    snapshot_frames: ListOf(_int_item, valid="a list of frame counts (positive integers)", empty=True,
+                            null=True) = None
 
 
 class Pretrain(Section):
@@ -732,6 +738,20 @@ class Probe(Section):
 CONFIG_SCHEMAS: dict[str, type[Section]] = {
     "pretrain": Pretrain, "ssl": SSL, "collect_eval": CollectEval, "detect": Detect, "depth": Depth, "env": EnvOnly,
     "probe": Probe}
+
+
+@functools.lru_cache(maxsize=None)
+def optional_keys(schema: type[Section], prefix: str = "") -> frozenset:
+    """Dotted paths of ``schema``'s fields that default to unset (``None``), sections' included."""
+    out = set()
+    for name, field in schema.model_fields.items():
+        path = f"{prefix}{name}"
+        if not field.is_required() and field.default is None:
+            out.add(path)
+        for sub in typing.get_args(field.annotation) or (field.annotation,):
+            if isinstance(sub, type) and issubclass(sub, Section):
+                out |= optional_keys(sub, path + ".")
+    return frozenset(out)
 
 
 def schema_for(cfg: dict) -> type[Section] | None:

@@ -69,4 +69,6 @@ MIN_FILL = 0.30      # a kept mask's pixels over its box's pixels
 # ----------------------------------------------------------------------------- scales
 
 # A scale is only a set of config values; every scale runs the same code.
-SCALES = ("smoke", "cpu", "paper")
+# cpu-long is alp's own (not in shared/protocol.md): the cpu backbone with the budgets that the
+# calibration (docs/calibration.md) found the detector needs, to answer the paper's question on 2 cores.
+SCALES = ("smoke", "cpu", "cpu-long", "paper")

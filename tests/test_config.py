@@ -65,10 +65,15 @@ def test_ppo_sf_keeps_its_encoder_at_every_scale_without_repeating_it():
 
 
 def test_bad_scales_block_and_inheritance_cycle_are_one_line_errors(tmp_path):
-    with pytest.raises(ConfigError, match=r"scales \['smok'\]; valid: .*smoke, cpu, paper"):
+    with pytest.raises(ConfigError, match=r"scales \['smok'\]; valid: .*smoke, cpu, cpu-long, paper"):
         load_config(_child(tmp_path, "base: _pretrain\nscales: {smok: {seed: 1}}\n"), "smoke")
     with pytest.raises(ConfigError, match="scales.smoke.sed"):
         load_config(_child(tmp_path, "base: _pretrain\nscales: {smoke: {sed: 1}}\n"), "smoke")
+    # a key the schema knows as optional (unset in the shipped config) may be set by a scale block
+    cfg = load_config(_child(tmp_path, "base: _pretrain\nscales: {smoke: {speed: {bf16: true}}}\n"), "smoke")
+    assert cfg["speed"] == {"bf16": True}
+    with pytest.raises(ConfigError, match="scales.smoke.speed.bf61"):
+        load_config(_child(tmp_path, "base: _pretrain\nscales: {smoke: {speed: {bf61: true}}}\n"), "smoke")
     _child(tmp_path, "base: b.yaml\n", "a")
     with pytest.raises(ConfigError, match="inherits itself"):
         load_config(_child(tmp_path, "base: a.yaml\n", "b"))

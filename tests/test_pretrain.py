@@ -92,6 +92,22 @@ def test_random_collects_labelled_frames_and_exports_repr(tmp_path):
     assert (out / "config.yaml").exists() and any((out / "tb").iterdir())
 
 
+def test_snapshot_frames_export_the_representation_as_the_run_passes_them(tmp_path):
+    """log.snapshot_frames: 64 frames per update (2 envs x 32 steps); the last snapshot is the
+    final repr.pt exactly, an earlier one is the backbone of that moment, not of the end."""
+    cfg = _cfg("rnd_alp", "total_frames=256", "collect.enabled=false", "log.snapshot_frames=[100,256]")
+    code, _ = pretrain(cfg, tmp_path / "run", log=False)
+    assert code == 0
+    snaps = sorted(p.name for p in (tmp_path / "run" / "snapshots").iterdir())
+    assert snaps == ["repr-100.pt", "repr-256.pt"]
+    early = torch.load(tmp_path / "run" / "snapshots" / "repr-100.pt", weights_only=False)
+    last = torch.load(tmp_path / "run" / "snapshots" / "repr-256.pt", weights_only=False)
+    final = torch.load(tmp_path / "run" / "repr.pt", weights_only=False)
+    assert early["frames"] == 128 and last["frames"] == 256  # the first update at or past 100
+    assert all(torch.equal(last["state_dict"][k], final["state_dict"][k]) for k in final["state_dict"])
+    assert not torch.equal(early["state_dict"]["conv1.weight"], final["state_dict"]["conv1.weight"])
+
+
 def test_non_finite_loss_stops_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
     from alp.rl import ppo as ppo_mod
     cfg = _cfg("rnd_alp", "total_frames=512", "log.checkpoint_every=1", "collect.enabled=false")

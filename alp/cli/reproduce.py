@@ -13,7 +13,7 @@ from pathlib import Path
 from alp.errors import UserError, check_writable_dir
 from alp.protocol import SCALES
 
-DEFAULT_SEEDS = {"smoke": 1, "cpu": 3, "paper": 3}
+DEFAULT_SEEDS = {"smoke": 1, "cpu": 3, "cpu-long": 3, "paper": 3}
 
 
 def default_cache() -> Path:

@@ -76,6 +76,9 @@ log:
   map_every: 100           # updates between trajectory maps (0: off)
   progress: true           # tqdm bar
   replay_on_resume: true   # replay recorded actions so the envs continue exactly
+  # snapshot_frames: [100000, 300000]  # optional (unset: none): also export the representation as
+                           # snapshots/repr-FRAMES.pt when the run passes each of these frame counts
+                           # (the learning rate still anneals over total_frames: a budget study's probe points)
 scales:
   smoke:
     num_envs: 2
@@ -98,4 +101,16 @@ scales:
     model: {backbone: {arch: resnet18, width: 0.125}, hidden_size: 256}
     collect: {images_per_scene: 100, events: 20}
     log: {checkpoint_every: 50, map_every: 100}
+  cpu-long:
+    # the 2-core scale sized to answer the paper's question (docs/calibration.md, docs/results-cpu-long.md):
+    # the cpu backbone, ten times the frames (one run ~2 h on 2 cores), bf16 updates, and 4,000 labelled
+    # images per method that each hold an object (the recipe docs/calibration.md measured on such data)
+    num_envs: 8
+    env_groups: 2
+    learner_threads: 2
+    total_frames: 1000000
+    model: {backbone: {arch: resnet18, width: 0.125}, hidden_size: 256}
+    speed: {bf16: true}
+    collect: {images_per_scene: 160, events: 20, min_instances: 1}
+    log: {checkpoint_every: 50, map_every: 200, snapshot_frames: [100000, 300000]}
   paper: {}

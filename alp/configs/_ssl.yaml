@@ -47,4 +47,10 @@ scales:
     optim: {batch_size: 64, steps: 3000}
     eval: {every: 250, batches: 8, batch_size: 64}
     log: {checkpoint_every: 250}
+  cpu-long:
+    model: {backbone: {arch: resnet18, width: 0.125}}
+    data: {max_frames: 200000}
+    optim: {batch_size: 64, steps: 12000}
+    eval: {every: 1000, batches: 8, batch_size: 64}
+    log: {checkpoint_every: 500}
   paper: {}

@@ -12,5 +12,9 @@ scales:
     images_per_scene: {train: 2, test: 6}
   cpu:
     images_per_scene: {train: 20, test: 100}
+  cpu-long:
+    # 2,500 images per split: the per-image bootstrap 95 % interval of box AP50 within about
+    # +-2 points at the chosen recipe (+-4.6 at 500 images, docs/calibration.md)
+    images_per_scene: {train: 100, test: 500}
   paper:
     images_per_scene: {train: 200, test: 1000}

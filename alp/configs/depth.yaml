@@ -61,4 +61,11 @@ scales:
     train: {batch_size: 8, lr: 1.0e-3, max_steps: 1500, warmup_steps: 50, val_max_images: 100, val_every: 500,
             ckpt_every: 250, log_every: 10, workers: 1}
     eval: {batch_size: 16, workers: 1}
+  cpu-long:
+    torch_threads: 1
+    image_size: [120, 160]
+    model: {arch: resnet18, width: 0.125, decoder_channels: 64}
+    train: {batch_size: 8, lr: 1.0e-3, max_steps: 6000, warmup_steps: 50, val_max_images: 400, val_every: 1000,
+            ckpt_every: 500, log_every: 20, workers: 1}
+    eval: {batch_size: 16, workers: 1}
   paper: {}

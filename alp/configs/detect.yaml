@@ -81,4 +81,14 @@ scales:
     train: {batch_size: 4, lr: 0.02, max_steps: 800, warmup_steps: 100, schedule: cosine, clip_grad: 5.0, val_max_images: 100,
             val_every: 400, ckpt_every: 200, log_every: 10, workers: 1}
     eval: {batch_size: 8, workers: 1}
+  cpu-long:
+    # the calibrated recipe (docs/calibration.md): the cpu model, ten times the steps
+    torch_threads: 1
+    model: {arch: resnet18, width: 0.125, fpn_channels: 64, box_head_dim: 256, mask_head_channels: 64,
+            min_size: 120, max_size: 160, anchor_sizes: [8, 16, 32, 64, 128],
+            rpn_batch_size_per_image: 128, box_batch_size_per_image: 256,
+            rpn_pre_nms_top_n_test: 300, rpn_post_nms_top_n_test: 300}
+    train: {batch_size: 4, lr: 0.02, max_steps: 8000, warmup_steps: 100, schedule: cosine, clip_grad: 5.0,
+            val_max_images: 400, val_every: 1000, ckpt_every: 500, log_every: 20, workers: 1}
+    eval: {batch_size: 8, workers: 1}
   paper: {}

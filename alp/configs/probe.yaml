@@ -44,5 +44,9 @@ scales:
     torch_threads: 1
     model: {arch: resnet18, width: 0.125}
     features: {size: [15, 20], batch_size: 16, workers: 0}
+  cpu-long:
+    torch_threads: 1
+    model: {arch: resnet18, width: 0.125}
+    features: {size: [15, 20], batch_size: 16, workers: 0}
   paper:
     data: {max_fit_images: 1000}  # ResNet-50 maps of 3584 channels at 12x16: 2.6 GB of features per copy

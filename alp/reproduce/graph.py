@@ -43,7 +43,7 @@ CODE = {
     "probe": ("data", "models", "downstream", "eval", "config.py"),
 }
 # eval-policy episodes per test scene and their length (None: the run's episode length).
-POLICY_EPISODES = {"smoke": (1, 64), "cpu": (2, None), "paper": (4, None)}
+POLICY_EPISODES = {"smoke": (1, 64), "cpu": (2, None), "cpu-long": (2, None), "paper": (4, None)}
 OVERRIDE_TARGETS = ("pretrain", "finetune", "detect", "depth", "collect_eval", "probe")
 
 

@@ -145,6 +145,14 @@ TABLES = {t.id: t for t in (
            _on_rnd_alp("imagenet_simclr", "T3", "ImageNet SimCLR"), _on_rnd_alp("rnd_alp", "T3", "RND-ALP"),
            _on_rnd_alp("imagenet", "T3", "ImageNet Supervised")),
           (("RND-ALP", "From Scratch"), ("RND-ALP", "CRL"), ("RND-ALP", "ImageNet SimCLR"))),
+    # Not the paper's table: T3's main comparison again at a quarter of the fine-tune steps, where a
+    # pretrained init's advantage shows most (He, Girshick and Dollar, Rethinking ImageNet
+    # Pre-training, 2019). Its fine-tunes are their own nodes (finetune overrides below).
+    Table("T3Q", "RND-ALP against scratch on RND-ALP data, at a quarter of the fine-tune steps", ("detect",),
+          (_on_rnd_alp("scratch", "T3", "From Scratch"), _on_rnd_alp("rnd_alp", "T3", "RND-ALP")),
+          (("RND-ALP", "From Scratch"),),
+          note="the paper's T3 numbers are printed for reference; the paper fine-tuned at one budget only",
+          scales=("cpu-long",), finetune=("train.max_steps=2000", "train.val_every=500", "train.ckpt_every=500")),
     Table("T4", "The RND-ALP representation on each method's data", ("detect",),
           (Row("RND", "rnd_alp", "rnd", ("T4", "RND-ALP", "RND")),
            Row("CRL", "rnd_alp", "crl", ("T4", "RND-ALP", "CRL")),

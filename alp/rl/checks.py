@@ -14,7 +14,7 @@ from alp.rl.checkpoint import CHECKPOINT, read_checkpoint
 
 # Keys a resume may change: how the run is shown, how often it saves, how many threads it
 # uses; nothing that the numbers it computes depend on.
-RESUME_MAY_CHANGE = ("log.progress", "log.checkpoint_every", "log.map_every", "torch_threads", "learner_threads")
+RESUME_MAY_CHANGE = ("log.progress", "log.checkpoint_every", "log.map_every", "log.snapshot_frames", "torch_threads", "learner_threads")
 
 def check_pretrain_config(cfg: dict) -> dict:
     """The config the run reads: checked against the schema (``alp.config_schema``; a one-line

@@ -287,6 +287,7 @@ class Pretrainer:
                         print(f"alp pretrain: stopped at update {self.update}: {e}; {kept}", flush=True)
                         return 3
                     self.history.append(m)
+                    self._export_snapshots(self.frames - self.T * self.num_envs * self.dist.world_size, self.frames)
                     self.runlog.scalars(m, self.update, self.frames, self.episodes.last_trajectories)
                     RunLog.advance(bar, m)
                     every = self.cfg["log"]["checkpoint_every"]
@@ -380,6 +381,19 @@ class Pretrainer:
         if self.sampler.frame_store is not None:
             self.sampler.frame_store.close()
         draw_trajectories(self.run_dir, self.cfg, self.episodes.last_trajectories, self.update)
+
+    def _export_snapshots(self, before: int, after: int) -> None:
+        """``log.snapshot_frames``: export the representation as ``snapshots/repr-F.pt`` for each
+        F this update passed (before < F <= after). Before the update's checkpoint, so a run
+        killed in between redoes the update and writes the same file again."""
+        marks = self.cfg["log"].get("snapshot_frames") or []
+        if not self.is_main or self.nets.representation is None:
+            return
+        for f in marks:
+            if before < f <= after:
+                (self.run_dir / "snapshots").mkdir(exist_ok=True)
+                export_representation(self.nets.representation, self.cfg, self.run_dir / "snapshots" / f"repr-{f}.pt",
+                                      {"update": self.update, "frames": self.frames, "code_version": code_version()})
 
     def close(self) -> None:
         try:
