@@ -66,15 +66,33 @@ def alp(*args: str) -> list[str]:
     return [sys.executable, "-m", "alp.cli", *args]
 
 
-def run_child(cmd: list[str], log: Path) -> float:
+def _proc_cpu_s(pid: int) -> float:
+    """CPU-seconds (user + system, waited-for children included) of a running process, from /proc."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return sum(int(x) for x in fields[11:15]) / os.sysconf("SC_CLK_TCK")  # utime stime cutime cstime
+
+
+def run_child(cmd: list[str], log: Path, progress: Path | None = None) -> float:
     """Run ``cmd`` with its output appended to ``log``; returns its CPU-seconds (user + system,
-    children included); raises if it fails."""
+    children included); raises if it fails. With ``progress``, the CPU-seconds so far are written
+    there every 30 s, so that an attempt killed with this driver (a session's end) still counts."""
     with open(log, "a") as f:
         f.write(f"\n$ {' '.join(cmd)}\n")
         f.flush()
         p = subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT)
-        _, status, ru = os.wait4(p.pid, 0)
+        while True:
+            pid, status, ru = os.wait4(p.pid, os.WNOHANG)
+            if pid:
+                break
+            if progress is not None:
+                progress.write_text(json.dumps({"cpu_s": _proc_cpu_s(p.pid)}))
+            time.sleep(30)
         p.returncode = os.waitstatus_to_exitcode(status)
+    if progress is not None:
+        progress.unlink(missing_ok=True)
     if p.returncode != 0:
         raise SystemExit(f"calibrate: `{' '.join(cmd)}` failed (exit {p.returncode}); see {log}")
     return ru.ru_utime + ru.ru_stime
@@ -104,6 +122,11 @@ def run_point(name: str, a) -> dict:
     res_path = Path(a.results) / f"{name}.json"
     part = Path(a.work) / f"{name}.partial.json"  # CPU-seconds of earlier, interrupted attempts
     done = json.loads(part.read_text()) if part.exists() else {"finetune_cpu_s": 0.0, "attempts": 0}
+    running = Path(a.work) / f"{name}.running.json"  # the CPU-seconds of an attempt killed with its driver
+    if running.exists():
+        done["finetune_cpu_s"] += json.loads(running.read_text())["cpu_s"]
+        part.write_text(json.dumps(done))
+        running.unlink()
     overrides = [*BASE, *over, *a.set]
     t0 = time.time()
     if not (out / "model.pt").exists() or not (out / "train_done").exists():
@@ -114,7 +137,7 @@ def run_point(name: str, a) -> dict:
                       "--no-progress", *overrides)
         done["attempts"] += 1
         part.write_text(json.dumps(done))
-        done["finetune_cpu_s"] += run_child(cmd, log)
+        done["finetune_cpu_s"] += run_child(cmd, log, running)
         part.write_text(json.dumps(done))
         (out / "train_done").touch()
     evals, eval_cpu = {}, 0.0
@@ -139,13 +162,19 @@ def run_point(name: str, a) -> dict:
     return rec
 
 
+def _cpu(rec: dict) -> str:
+    """A point's fine-tune CPU-seconds; an estimate (its note says how) where an attempt's count was lost."""
+    est = rec.get("finetune_cpu_s_estimate")
+    return f"~{est:.0f} (est.)" if est else f"{rec['finetune_cpu_s']:.0f}"
+
+
 def fmt(rec: dict) -> str:
     tr, te = rec["train"], rec["test"]
     if rec["task"] == "detect":
         best_val = max((r.get("box_ap50", float("nan")) for r in rec["val_curve"]), default=float("nan"))
-        return (f"| {rec['name']} | {rec['steps']} | {rec['batch_size']} | {rec['width']} | {rec['finetune_cpu_s']:.0f} | "
+        return (f"| {rec['name']} | {rec['steps']} | {rec['batch_size']} | {rec['width']} | {_cpu(rec)} | "
                 f"{best_val:.1f} | {tr['box_ap50']:.1f} / {tr['mask_ap50']:.1f} | {te['box_ap50']:.1f} / {te['mask_ap50']:.1f} |")
-    return (f"| {rec['name']} | {rec['steps']} | {rec['batch_size']} | {rec['width']} | {rec['finetune_cpu_s']:.0f} | "
+    return (f"| {rec['name']} | {rec['steps']} | {rec['batch_size']} | {rec['width']} | {_cpu(rec)} | "
             f"{tr['rmse']:.3f} (mean {tr['rmse_mean_baseline']:.3f}) | {te['rmse']:.3f} (mean {te['rmse_mean_baseline']:.3f}) |")
 
 
