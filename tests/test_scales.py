@@ -1,0 +1,36 @@
+"""What the scales promise: the backbone Stage 1 trains is the one Stage 2 fine-tunes, at every
+scale, and the cpu-long scale's own tables and budgets (docs/calibration.md) hold together."""
+import pytest
+
+from alp.config import SCALES, load_config
+from alp.reproduce import tables as T
+from alp.reproduce.graph import Planner
+
+RESNET_TASKS = ("detect", "depth", "probe")
+
+
+@pytest.mark.parametrize("scale", [s for s in SCALES if s != "paper"])  # paper: ViT-B/16 depth, as the paper
+def test_stage2_builds_the_backbone_that_stage1_trains(scale):
+    b = load_config("rnd_alp", scale)["model"]["backbone"]
+    for task in RESNET_TASKS:
+        m = load_config(task, scale)["model"]
+        assert (m["arch"], m["width"]) == (b["arch"], b["width"]), (scale, task)
+
+
+def test_cpu_long_budgets_and_tables(tmp_path):
+    pre, det = load_config("rnd_alp", "cpu-long"), load_config("detect", "cpu-long")
+    cpu = load_config("rnd_alp", "cpu")
+    assert pre["total_frames"] == 10 * cpu["total_frames"]
+    assert all(f < pre["total_frames"] for f in pre["log"]["snapshot_frames"])  # the budget study's points
+    assert pre["collect"]["min_instances"] == 1 and pre["speed"] == {"bf16": True}
+    # T3Q fine-tunes a quarter of the scale's detection steps; it belongs to cpu-long only
+    t3q = dict(o.split("=") for o in T.TABLES["T3Q"].finetune)
+    assert 4 * int(t3q["train.max_steps"]) == det["train"]["max_steps"]
+    assert T.TABLES["T3Q"].scales == ("cpu-long",)
+    plan = Planner("cpu-long", 1, tmp_path).plan(["T3", "T3Q"], methods={"rnd_alp", "scratch"})
+    quarter = [n for n in plan.nodes if n.startswith("finetune/detect/") and n.split("/")[2].endswith("+T3Q")]
+    assert sorted(quarter) == ["finetune/detect/rnd_alp@rnd_alp+T3Q/s0", "finetune/detect/scratch@rnd_alp+T3Q/s0"]
+    # the quarter-budget fine-tunes share the full ones' data and init, not their keys
+    full = plan.nodes["finetune/detect/scratch@rnd_alp/s0"]
+    short = plan.nodes["finetune/detect/scratch@rnd_alp+T3Q/s0"]
+    assert full.deps == short.deps and full.key != short.key
