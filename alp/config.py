@@ -13,8 +13,13 @@ scale < child base < child scale < overrides (see ``_resolve``).
 The resolved config is then checked against its typed schema (``alp.config_schema``,
 pydantic models): every key's type, range or choices, and the rules between keys
 (``idm.k < ppo.num_steps``, ``env_groups`` divides ``num_envs``, ...). A bad value fails at
-load in one line: ``ppo.lr='abc'; valid: a number >= 0 (default 0.00025)``. What
-``load_config`` returns stays a plain dict, so it saves as plain YAML and loads back the same.
+load in one line: ``ppo.lr='abc'; valid: a number >= 0 (default 0.00025)``.
+
+What ``load_config`` returns is that validated model, and the code reads it by attribute
+(``cfg.ppo.lr``, ``PPO.from_config(cfg.ppo)``), each value already of its type. It is turned
+into a plain dict (``to_dict``, the keys the config sets) only where a dict is needed: the saved
+``config.yaml`` (which loads back the same), the cache keys, checkpoints and other processes.
+A new key is a field of its section in ``alp.config_schema`` plus its value in the YAML base.
 """
 from __future__ import annotations
 
@@ -92,12 +97,28 @@ def _resolve(name_or_path: str, scale: str | None, relative_to: Path | None = No
     return data
 
 
+def to_dict(cfg) -> dict:
+    """``cfg`` as a plain nested dict: a typed config's ``to_dict()`` (the keys it sets), a dict
+    as it is. For what needs plain data: YAML, json cache keys, pickles, other processes."""
+    return cfg.to_dict() if hasattr(cfg, "to_dict") else cfg
+
+
+def typed(cfg):
+    """``cfg`` as its typed model: a typed config as it is, a dict (a checkpoint's config, one
+    built in code) checked against its schema (:func:`check_config`, a one-line error)."""
+    from alp.config_schema import Section
+
+    return cfg if isinstance(cfg, Section) else check_config(cfg)
+
+
 def merge(base: dict, update: dict, path: str = "", strict: bool = True, optional: frozenset = frozenset(),
           _rel: str = "") -> dict:
-    """Return ``base`` updated recursively by ``update``; with ``strict``, keys must exist, or be
+    """Return ``base`` updated recursively by ``update`` (typed configs are read as their
+    ``to_dict``), as a new plain dict; with ``strict``, keys must exist, or be
     among ``optional`` (dotted paths from the root of ``base``: keys the schema knows but a
     shipped config leaves unset, such as ``speed.bf16``)."""
-    out = copy.deepcopy(base)
+    out = copy.deepcopy(to_dict(base))
+    update = to_dict(update)
     for key, val in update.items():
         where = f"{path}.{key}" if path else key
         rel = f"{_rel}.{key}" if _rel else key
@@ -143,12 +164,13 @@ def parse_overrides(items: Iterable[str]) -> dict:
     return out
 
 
-def load_config(name_or_path: str, scale: str | None = None, overrides: Iterable[str] = ()) -> dict:
+def load_config(name_or_path: str, scale: str | None = None, overrides: Iterable[str] = ()):
     """Resolve a config: its ancestors' and its own values at ``scale`` (see ``_resolve``),
     then the overrides; then check every key's type and the rules between keys.
 
-    Returns a plain nested dict (ints, floats, bools, strings, lists) with ``name`` and
-    ``scale`` filled in; raises a one-line ConfigError for any bad key or value.
+    Returns the validated model of its schema (``alp.config_schema``: ``Pretrain``, ``Detect``,
+    ...), read by attribute (``cfg.ppo.lr``), with ``name`` and ``scale`` filled in; its
+    ``to_dict()`` is the plain nested dict. Raises a one-line ConfigError for any bad key or value.
     """
     if scale is not None and scale not in SCALES:
         raise ConfigError(f"unknown scale {scale!r}; valid: {', '.join(SCALES)}")
@@ -179,9 +201,10 @@ def add_reward_type(name: str) -> None:
         REWARD_TYPES.append(name)
 
 
-def check_config(cfg: dict, defaults: dict | None = None) -> dict:
-    """``cfg`` checked against its schema (alp.config_schema), as a new plain dict with each
-    value of its key's type (``1e6`` -> 1000000 for an integer key, ``1`` -> 1.0 for a number).
+def check_config(cfg: dict, defaults: dict | None = None):
+    """``cfg`` (a dict, or a typed config read as its ``to_dict``) checked against its schema
+    (alp.config_schema), as a new validated model with each value of its key's type (``1e6`` ->
+    1000000 for an integer key, ``1`` -> 1.0 for a number).
 
     For a config resolved some other way (e.g. a saved run's config with new overrides).
     ``defaults``: the config before the overrides, quoted in the message of a bad value.
@@ -190,6 +213,7 @@ def check_config(cfg: dict, defaults: dict | None = None) -> dict:
 
     from alp.config_schema import schema_for
 
+    cfg = _plain(cfg)
     schema = schema_for(cfg)
     if schema is None:
         raise ConfigError(f"config {cfg.get('name')!r}: cannot tell its kind from its keys ({', '.join(sorted(cfg))}); "
@@ -198,8 +222,17 @@ def check_config(cfg: dict, defaults: dict | None = None) -> dict:
     try:
         model = schema.model_validate(cfg)
     except ValidationError as e:
-        raise ConfigError(_one_line(e, schema, defaults or {})) from None
-    return model.model_dump(exclude_unset=True)
+        raise ConfigError(_one_line(e, schema, to_dict(defaults) or {})) from None
+    return model
+
+
+def _plain(cfg) -> dict:
+    """``cfg`` with every typed section in it (also one held in a dict) as its plain dict, so that
+    the schema validates all of it again (pydantic keeps a model instance as it is)."""
+    cfg = to_dict(cfg)
+    if isinstance(cfg, dict):
+        return {k: _plain(v) for k, v in cfg.items()}
+    return cfg
 
 
 def _one_line(err, schema, defaults: dict) -> str:
@@ -242,15 +275,16 @@ def _fields_at(schema, loc) -> list[str]:
     return list(model.model_fields)
 
 
-def save_config(cfg: dict, path: str | os.PathLike) -> None:
-    """Write the resolved config atomically as YAML."""
+def save_config(cfg, path: str | os.PathLike) -> None:
+    """Write the resolved config (typed or a dict) atomically as YAML."""
     from alp.fileio import atomic_write_text
 
-    atomic_write_text(path, yaml.safe_dump(cfg, sort_keys=False), mkdir=True)
+    atomic_write_text(path, yaml.safe_dump(to_dict(cfg), sort_keys=False), mkdir=True)
 
 
 def get(cfg: dict, dotted: str, default: Any = None) -> Any:
-    node: Any = cfg
+    """The value at ``dotted`` (``"ppo.lr"``) of a config, typed or a dict; ``default`` if unset."""
+    node: Any = to_dict(cfg)
     for p in dotted.split("."):
         if not isinstance(node, dict) or p not in node:
             return default

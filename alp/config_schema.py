@@ -21,7 +21,7 @@ import re
 import typing
 from typing import Annotated, Any, Literal, Optional, Union
 
-from pydantic import BaseModel, ConfigDict, PlainValidator, model_validator
+from pydantic import BaseModel, ConfigDict, PlainValidator, PrivateAttr, model_validator
 from pydantic_core import PydanticCustomError
 
 __all__ = ["CONFIG_SCHEMAS", "schema_for", "Pretrain", "SSL", "CollectEval", "Detect", "Depth", "EnvOnly", "Probe"]
@@ -172,11 +172,74 @@ def _rule(message: str) -> PydanticCustomError:
 
 
 class Section(BaseModel):
-    """A config mapping: an unknown key is an error."""
+    """A config section, read by attribute (``cfg.ppo.lr``); an unknown key is an error.
+
+    It also reads as a mapping of the keys the config sets (``cfg["ppo"]["lr"]``,
+    ``cfg.get("explorer")``, ``"contrastive" in cfg``, ``**cfg.env``), so code written for the
+    plain dicts of before still reads it: an optional key the config leaves unset is absent,
+    as in :meth:`to_dict`. That dict (``model_dump(exclude_unset=True)``) is what is saved as
+    YAML, hashed into cache keys, pickled into checkpoints and sent to other processes.
+    """
     model_config = ConfigDict(extra="forbid")
+
+    def to_dict(self) -> dict:
+        """The plain nested dict of the keys this config sets: what ``config.yaml`` holds."""
+        return self.model_dump(exclude_unset=True)
+
+    @classmethod
+    def coerce(cls, cfg):
+        """``cfg`` as this section: itself when it is one, else a mapping (a section built in
+        code, e.g. by a test) validated into one (pydantic's ValidationError for a bad value)."""
+        if isinstance(cfg, cls):
+            return cfg
+        return cls.model_validate(cfg.to_dict() if isinstance(cfg, Section) else dict(cfg))
+
+    # ---- read as a mapping of the keys set ------------------------------------------
+    def keys(self) -> list[str]:
+        return [k for k in type(self).model_fields if k in self.model_fields_set]  # model_dump's order
+
+    def __iter__(self):  # the keys, as a dict's (pydantic's own yields (key, value) pairs)
+        return iter(self.keys())
+
+    def __len__(self) -> int:
+        return len(self.keys())
+
+    def __contains__(self, key: object) -> bool:
+        return key in self.model_fields_set
+
+    def __getitem__(self, key: str):
+        if key not in self.model_fields_set:
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return getattr(self, key) if key in self.model_fields_set else default
+
+    def items(self) -> list[tuple[str, Any]]:
+        return [(k, getattr(self, k)) for k in self.keys()]
+
+    def values(self) -> list[Any]:
+        return [getattr(self, k) for k in self.keys()]
+
+    def __eq__(self, other: object) -> bool:
+        """Equal to another section or a dict with the same :meth:`to_dict`."""
+        if isinstance(other, Section):
+            return type(self) is type(other) and self.to_dict() == other.to_dict()
+        if isinstance(other, dict):
+            return self.to_dict() == other
+        return NotImplemented
+
+    __hash__ = None  # mutable, as a dict
 
 
 # ----------------------------------------------------------------------------- environment
+
+def parse_wxh(text: str) -> tuple[int, int]:
+    """``"160x120"`` -> ``(160, 120)``: width and height in pixels, the one parser of the ``WxH``
+    form of ``env.resolution`` and ``env.obs_size``; ValueError for anything else."""
+    w, h = str(text).lower().split("x")
+    return int(w), int(h)
+
 
 class Env(Section):
     scenes: Annotated[Union[str, list], PlainValidator(_check_scenes)]
@@ -190,8 +253,25 @@ class Env(Section):
     min_fill: Share
     start_min_instances: Int(ge=0)
 
+    # the render size and the observation size as (width, height), parsed once, at validation;
+    # private, so not in to_dict (config.yaml keeps the WxH strings)
+    _size: tuple[int, int] = PrivateAttr()
+    _obs_wh: Optional[tuple[int, int]] = PrivateAttr()
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """``resolution`` as (width, height) in pixels."""
+        return self._size
+
+    @property
+    def obs_wh(self) -> tuple[int, int] | None:
+        """``obs_size`` as (width, height) in pixels, or None: the observation is the render."""
+        return self._obs_wh
+
     @model_validator(mode="after")
     def _obs_size_needs_no_labels(self):
+        self._size = parse_wxh(self.resolution)
+        self._obs_wh = parse_wxh(self.obs_size) if self.obs_size else None
         if self.obs_size and self.labels:
             raise _rule(f"env.obs_size={self.obs_size} needs env.labels=false (labels stay at the render size)")
         if self.start_min_instances and not self.labels:

@@ -32,6 +32,7 @@ def main() -> int:
         for scale in (None, *SCALES):
             try:
                 cfg = load_config(name, scale)
+                cfg = cfg.to_dict() if hasattr(cfg, "to_dict") else cfg  # a typed config (issue 31) or a dict
             except Exception as e:  # noqa: BLE001 - printed, so a config that stops loading shows in the diff
                 print(f"{name} {scale} ERROR {type(e).__name__}: {e}")
                 continue

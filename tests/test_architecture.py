@@ -32,6 +32,11 @@ ALLOWED: dict[str, set[str]] = {
     "cli": {"errors", "protocol", "fileio", "provenance", "signals", "config", "envs", "models", "data", "eval", "explore",
             "downstream", "rl", "ssl", "reproduce", "bench"},
 }
+# "config" is alp.config with its schema: the typed sections (Pretrain, PPO, Reward, ...) that
+# load_config returns are what the code reads, so whoever may import the one may import the other.
+for _allowed in ALLOWED.values():
+    if "config" in _allowed:
+        _allowed.add("config_schema")
 # The one module outside alp.cli that may import it: a reproduce node runs the `alp`
 # commands of its step in-process (alp.reproduce.node._alp), as a user would type them.
 CLI_IMPORT_EXCEPTIONS = {"alp.reproduce.node"}

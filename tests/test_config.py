@@ -99,3 +99,50 @@ def test_paper_scale_renders_the_protocols_256x192_and_the_small_scales_160x120(
         assert load_config(name, "paper")["env"]["resolution"] == "256x192", name
         assert load_config(name, "cpu")["env"]["resolution"] == "160x120", name
     assert load_config("ppo_sf", "paper")["env"]["resolution"] == "160x120"
+
+
+def _plain(x) -> bool:
+    """Only YAML's and json's own types, at every depth."""
+    if isinstance(x, dict):
+        return all(isinstance(k, str) and _plain(v) for k, v in x.items())
+    if isinstance(x, list):
+        return all(_plain(v) for v in x)
+    return x is None or isinstance(x, (bool, int, float, str))
+
+
+@pytest.mark.parametrize("name,scale", [("rnd_alp", "smoke"), ("crl_original", "cpu"), ("ppo_sf", "cpu"),
+                                        ("detect", "smoke"), ("depth", "paper"), ("probe", "smoke"),
+                                        ("simclr", "smoke"), ("collect_eval", "smoke")])
+def test_load_config_returns_the_typed_model_and_dumps_the_plain_dict_of_before(tmp_path, name, scale):
+    """Issue 31: the validated model is what the code reads, by attribute; it is dumped to the
+    plain dict of before (the keys the config sets) only for config.yaml and the cache keys."""
+    from alp.config import check_config, to_dict
+    from alp.config_schema import CONFIG_SCHEMAS, Section, schema_for
+    from alp.reproduce.keys import make_key
+
+    cfg = load_config(name, scale)
+    d = cfg.to_dict()
+    assert type(cfg) is schema_for(d) and type(cfg) in CONFIG_SCHEMAS.values() and _plain(d)
+    assert check_config(d).to_dict() == d and to_dict(d) is d  # the dump is the validated dict, a fixed point
+    for key, value in d.items():  # by attribute, and as the mapping of before, the same values
+        got = getattr(cfg, key)
+        assert (got.to_dict() if isinstance(got, Section) else got) == value == to_dict(cfg[key]), key
+    assert list(cfg) == list(d) and {**cfg}.keys() == d.keys() and cfg == d and len(cfg) == len(d)
+    save_config(cfg, tmp_path / "config.yaml")  # YAML: the dict, byte for byte as yaml writes it
+    assert (tmp_path / "config.yaml").read_text() == yaml.safe_dump(d, sort_keys=False)
+    assert make_key({"config": cfg}) == make_key({"config": d})  # a cache key cannot tell them apart
+
+
+def test_sections_are_read_by_attribute_and_optional_keys_stay_unset():
+    from alp.config_schema import PPO, Env, Pretrain
+
+    cfg = load_config("rnd_alp", "smoke", ["ppo.lr=1e-3", "total_frames=1e3"])
+    assert isinstance(cfg, Pretrain) and isinstance(cfg.ppo, PPO) and isinstance(cfg.env, Env)
+    assert cfg.ppo.lr == 1e-3 and cfg.total_frames == 1000 and type(cfg.total_frames) is int
+    assert cfg.env.size == (160, 120) and cfg.env.obs_wh is None  # env.resolution parsed once, at load
+    assert load_config("rnd_alp", "paper").env.size == (256, 192)
+    assert load_config("ppo_sf", "cpu").env.obs_wh == (128, 72)
+    # an optional key the config leaves unset: None by attribute, absent from the mapping and the dump
+    assert cfg.ppo.overlap is None and "overlap" not in cfg.ppo and "overlap" not in cfg.to_dict()["ppo"]
+    assert cfg.get("explorer") is None and "contrastive" not in cfg
+    assert "size" not in cfg.env.to_dict()  # the parsed size is not a key: config.yaml keeps "160x120"

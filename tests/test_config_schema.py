@@ -104,7 +104,7 @@ def test_a_saved_config_with_the_removed_legacy_update_still_loads():
 
 
 def test_check_config_checks_a_config_resolved_elsewhere():
-    cfg = load_config("detect", "smoke")
+    cfg = load_config("detect", "smoke").to_dict()  # a plain dict, as a saved config.yaml reads
     cfg["train"]["max_steps"] = 1e3  # e.g. a saved run's config with a new override merged in
     assert check_config(cfg)["train"]["max_steps"] == 1000
     cfg["train"]["max_steps"] = "many"

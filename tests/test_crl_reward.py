@@ -186,7 +186,7 @@ def test_frozen_view_stats_keep_the_shared_backbones_running_statistics(encoder,
 
     def run(view_stats):
         torch.manual_seed(0)
-        cfg = load_config("crl_alp", "smoke")["reward"] | {"encoder": encoder}
+        cfg = load_config("crl_alp", "smoke")["reward"].to_dict() | {"encoder": encoder}  # a section built in code
         if view_stats:
             cfg["view_stats"] = view_stats
         backbone = build_backbone("resnet18", 0.125, "bn", True)

@@ -88,11 +88,11 @@ def test_backbone_shape_is_taken_from_repr_metadata(tmp_path):
     path = tmp_path / "repr.pt"
     torch.save({"state_dict": build_backbone("resnet18", width=0.5).export_state_dict(), "arch": "resnet18",
                 "width": 0.5, "norm": "bn"}, path)
-    cfg = det_cfg(f"init={path}")
-    assert weights.adopt_init_backbone(cfg) == [f"model.width=0.5 (from {path}; config had 0.125)"]
+    cfg, notes = weights.adopt_init_backbone(det_cfg(f"init={path}"))
+    assert notes == [f"model.width=0.5 (from {path}; config had 0.125)"] and cfg.model.width == 0.5
     maskrcnn_from_config(cfg)  # loads strictly
-    cfg = det_cfg(f"init={path}", "model.width=0.25")
-    assert weights.adopt_init_backbone(cfg, explicit={"width"}) == [] and cfg["model"]["width"] == 0.25
+    cfg, notes = weights.adopt_init_backbone(det_cfg(f"init={path}", "model.width=0.25"), explicit={"width"})
+    assert notes == [] and cfg.model.width == 0.25
 
 
 def test_imagenet_init(tmp_path):

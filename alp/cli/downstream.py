@@ -59,7 +59,7 @@ def _cmd_finetune(args) -> int:
             extra["init"] = args.init
         # checked again with the new overrides: the fine-tune reads every value as the schema typed it
         cfg = check_config(merge(base, extra), defaults=base)
-        flat_new, flat_old = _flatten(cfg), _flatten(base)
+        flat_new, flat_old = _flatten(cfg.to_dict()), _flatten(base)
         changed = [k for k in sorted(set(flat_new) | set(flat_old))
                    if flat_new.get(k) != flat_old.get(k) and k != "train.max_steps"]
         if changed:
@@ -72,7 +72,8 @@ def _cmd_finetune(args) -> int:
             raise UserError("finetune needs --init scratch|imagenet|PATH")
         cfg = load_config(task, args.scale, [*args.overrides, f"data={args.data}", f"init={args.init}"])
         explicit = set(parse_overrides(args.overrides).get("model", {}))
-        for note in adopt_init_backbone(cfg, explicit):
+        cfg, notes = adopt_init_backbone(cfg, explicit)
+        for note in notes:
             print(f"alp finetune {task}: {note}", file=sys.stderr)
         run_dir = Path(args.out or f"runs/finetune/{task}-{_init_tag(args.init)}-{args.scale}")
         if (run_dir / "checkpoints" / "last.pt").exists() or (run_dir / "model.pt").exists():

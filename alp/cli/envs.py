@@ -19,7 +19,7 @@ def _collect_eval(args) -> int:
     scenes = args.scenes if args.scenes is not None else args.split
     split = scenes if scenes in SPLITS else "scenes"
     check_scenes_override(args.overrides, scenes, f"--split {args.split}" if args.split else f"--scenes {scenes}")
-    cfg = load_config(args.config, args.scale, args.overrides)
+    cfg = load_config(args.config, args.scale, args.overrides).to_dict()  # a plain dict: edited below, saved
     # The scenes actually collected, resolved: the saved config must say what was used.
     names = [s.name for s in resolve_scenes(scenes)]
     n = args.images_per_scene if args.images_per_scene is not None else \

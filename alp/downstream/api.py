@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from alp.config import merge, save_config
+from alp.config import merge, save_config, typed
 from alp.errors import UserError
 from alp.fileio import atomic_path, atomic_write_json
 
@@ -47,9 +47,10 @@ def finetune(task: str, cfg: dict, run_dir, *, resume: bool = False, progress: b
     from alp.downstream.device import set_threads
     from alp.downstream.loader import base_dataset
 
-    set_threads(cfg.get("torch_threads", 0))
+    cfg = typed(cfg)
+    set_threads(cfg.torch_threads)
     run_dir = Path(run_dir)
-    dataset = dataset if dataset is not None else open_dataset(cfg["data"], task)
+    dataset = dataset if dataset is not None else open_dataset(cfg.data, task)
     if task == "detect" and isinstance(base_dataset(dataset), CocoDataset):  # depth does not read the boxes
         base_dataset(dataset).check_boxes()
     before = set(os.listdir(run_dir)) if run_dir.is_dir() else None
@@ -87,7 +88,7 @@ def resolve_model_path(model: str | os.PathLike) -> Path:
 
 def load_trained(model: str | os.PathLike, device: str | torch.device = "cpu"):
     """A fine-tuned model file (``model.pt`` or ``checkpoints/last.pt``) or run dir ->
-    ``(task, model in eval mode, config, path)``."""
+    ``(task, model in eval mode, its typed config, path)``."""
     from alp.downstream.depth import depth_model_from_config
     from alp.downstream.detection import maskrcnn_from_config
     from alp.models.load import load_body_state_dict, torch_load
@@ -99,7 +100,7 @@ def load_trained(model: str | os.PathLike, device: str | torch.device = "cpu"):
     if not isinstance(state, dict) or not isinstance(cfg, dict) or cfg.get("task") not in TASKS:
         raise UserError(f"{path} is not a fine-tuned alp model (no state_dict/config/task); "
                         "an `alp pretrain` repr.pt goes to `alp finetune --init` instead")
-    task = cfg["task"]
+    task, cfg = cfg["task"], typed(cfg)
     net = maskrcnn_from_config(cfg, load_init=False) if task == "detect" else depth_model_from_config(cfg, False)
     load_body_state_dict(net, state, what=f"model {path}")
     return task, net.to(device).eval(), cfg, path
@@ -147,21 +148,21 @@ def evaluate_model(model, data, *, split: str | None = None, device: str = "auto
 
     dev = resolve_device(device)
     task, net, cfg, path = load_trained(model, dev)
-    set_threads(cfg.get("torch_threads", 0) if threads is None else threads)  # default: as the model trained
+    set_threads(cfg.torch_threads if threads is None else threads)  # default: as the model trained
     ds = open_dataset(data, task)
-    ec = cfg["eval"]
-    bs = int(batch_size or ec["batch_size"])
+    ec = cfg.eval
+    bs = int(batch_size or ec.batch_size)
     if task == "detect":
-        metrics = evaluate_detection(net, ds, dev, batch_size=bs, backend=backend or ec["backend"], progress=progress)
+        metrics = evaluate_detection(net, ds, dev, batch_size=bs, backend=backend or ec.backend, progress=progress)
     else:
-        metrics = evaluate_depth(net, ds, dev, image_size=cfg.get("image_size"), batch_size=bs, progress=progress)
+        metrics = evaluate_depth(net, ds, dev, image_size=cfg.image_size, batch_size=bs, progress=progress)
     if metrics["n_images"] != len(ds):  # evaluate_* raise already; a second guard costs nothing
         raise RuntimeError(f"evaluated {metrics['n_images']} of {len(ds)} images")
     return {
         "task": task, "split": split, "model": str(path.resolve()), "data": str(Path(data).resolve()),
         "n_images": metrics["n_images"], "metrics": metrics, "device": str(dev),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "code_version": code_version(), "config": cfg,
+        "code_version": code_version(), "config": cfg.to_dict(),
     }
 
 

@@ -19,6 +19,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset
 
+from alp.config import typed
+from alp.config_schema import Depth
 from alp.data.transforms import collate, random_hflip
 from alp.downstream.weights import init_state_dict
 from alp.models.load import load_body_state_dict
@@ -108,23 +110,27 @@ class ViTDepth(nn.Module):
         return F.softplus(out[:, 0])
 
 
-def depth_model_from_config(cfg: dict, load_init: bool = True, init_depth: float | None = None) -> nn.Module:
-    m = cfg["model"]
-    init_depth = float(init_depth if init_depth is not None else m["init_depth"])
-    if m["arch"].startswith("vit"):
-        model = ViTDepth(m["arch"], m["vit_image_size"], m["vit_decoder_dim"], m["vit_decoder_heads"],
-                         m["vit_decoder_layers"], init_depth)
+def depth_model_from_config(cfg: Depth | dict, load_init: bool = True, init_depth: float | None = None) -> nn.Module:
+    """Build from a ``depth`` config (typed; a dict, e.g. a model file's, is checked into one);
+    with ``load_init`` load ``cfg.init`` into the encoder. ``init_depth`` (metres, e.g. the
+    training slice's mean) overrides ``model.init_depth``."""
+    cfg = typed(cfg)
+    m = cfg.model
+    init_depth = float(init_depth if init_depth is not None else m.init_depth)  # float(): a numpy mean too
+    if m.arch.startswith("vit"):
+        model = ViTDepth(m.arch, m.vit_image_size, m.vit_decoder_dim, m.vit_decoder_heads, m.vit_decoder_layers,
+                         init_depth)
     else:
         try:
-            # float(): the width may come from an init file's metadata (adopt_init_backbone), not the schema
-            model = ResNetDepth(m["arch"], float(m["width"]), m["norm"], m["input_pool"], m["decoder_channels"],
-                                init_depth, m.get("channels_last") is not False)
+            # model.channels_last is optional (the cache keys): unset is true
+            model = ResNetDepth(m.arch, m.width, m.norm, m.input_pool, m.decoder_channels, init_depth,
+                                m.channels_last is not False)
         except ValueError as e:
             raise UserError(str(e)) from None
     if load_init:
-        sd = init_state_dict(cfg["init"], m["arch"], float(m["width"]), cfg.get("init_file"))  # float(): as above
+        sd = init_state_dict(cfg.init, m.arch, m.width, cfg.init_file)
         if sd is not None:
-            load_body_state_dict(model.encoder_body, sd, what=f"init {cfg['init']}")
+            load_body_state_dict(model.encoder_body, sd, what=f"init {cfg.init}")
     if isinstance(model, ResNetDepth) and model.channels_last:
         model = model.to(memory_format=torch.channels_last)  # see ResNetDepth.__init__
     return model
@@ -239,7 +245,8 @@ def evaluate_depth(model: nn.Module, dataset: Dataset, device: torch.device, *, 
 # ----------------------------------------------------------------------------- training
 
 
-def finetune_depth(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = False, progress: bool = True) -> dict:
+def finetune_depth(cfg: Depth | dict, run_dir, dataset: Dataset, *, resume: bool = False,
+                   progress: bool = True) -> dict:
     """Train the depth model on ``dataset`` as ``cfg`` (a resolved ``depth`` config) says; files in ``run_dir``.
 
     ``model.pt`` is the checkpoint with the lowest RMSE on a slice held out of ``dataset``.
@@ -249,26 +256,28 @@ def finetune_depth(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = False
     from alp.downstream.loop import fit, fit_options
     from alp.downstream.schedule import build_scheduler
 
-    tc = dict(cfg["train"])
-    device = resolve_device(cfg["device"])
-    torch.manual_seed(tc["seed"])
-    train, val = split_train_val(dataset, tc["val_fraction"], tc["seed"], tc["val_max_images"])
-    if tc["max_steps"] is None:  # null: train.epochs passes over the training slice
-        tc["max_steps"] = tc["epochs"] * max(1, len(train) // tc["batch_size"])
+    cfg = typed(cfg)
+    tc = cfg.train
+    device = resolve_device(cfg.device)
+    torch.manual_seed(tc.seed)
+    train, val = split_train_val(dataset, tc.val_fraction, tc.seed, tc.val_max_images)
+    max_steps = tc.max_steps  # null: train.epochs passes over the training slice
+    if max_steps is None:
+        max_steps = tc.epochs * max(1, len(train) // tc.batch_size)
     model = depth_model_from_config(cfg, load_init=not resume, init_depth=None if resume else mean_depth(train))
-    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=tc["lr"],
-                                  weight_decay=tc["weight_decay"])
-    scheduler = build_scheduler(optimizer, tc)
-    size = cfg.get("image_size")
-    ec = cfg["eval"]
+    optimizer = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=tc.lr,
+                                  weight_decay=tc.weight_decay)
+    scheduler = build_scheduler(optimizer, tc, max_steps)
+    size = cfg.image_size
+    ec = cfg.eval
 
     def validate(m):
-        res = evaluate_depth(m, val, device, image_size=size, batch_size=ec["batch_size"])
+        res = evaluate_depth(m, val, device, image_size=size, batch_size=ec.batch_size)
         return {**res, "neg_rmse": -res["rmse"]}  # fit keeps the highest score
 
-    kind, flip = tc["loss"], tc["hflip"]
+    kind, flip = tc.loss, tc.hflip
     return fit(model, optimizer, scheduler,
                lambda m, b: depth_train_loss(m, b, device, image_size=size, kind=kind, flip_prob=flip),
-               run_dir=run_dir, config=cfg, device=device, validate_fn=validate if val is not None else None,
+               run_dir=run_dir, config=cfg.to_dict(), device=device, validate_fn=validate if val is not None else None,
                score_key="neg_rmse", resume=resume, progress=progress, task="depth",
-               **fit_options(tc, train, collate))
+               **fit_options(tc, train, collate, max_steps))

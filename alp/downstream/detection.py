@@ -22,6 +22,8 @@ from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredic
 from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 from torchvision.ops.misc import FrozenBatchNorm2d
 
+from alp.config import typed
+from alp.config_schema import Detect
 from alp.data.transforms import collate, random_hflip
 from alp.errors import UserError
 from alp.eval.coco_eval import absent_categories, coco_ap50, coco_from_images, detections_to_coco
@@ -90,16 +92,17 @@ def body_of(model: MaskRCNN) -> nn.Module:
     return model.backbone.body
 
 
-def maskrcnn_from_config(cfg: dict, load_init: bool = True) -> MaskRCNN:
-    """Build from a resolved ``detect`` config; with ``load_init`` load ``cfg["init"]`` into the body."""
-    m = {k: v for k, v in cfg["model"].items() if v is not None}  # unset options: the builder's defaults
-    # float(): the width may come from an init file's metadata (adopt_init_backbone), not the schema
-    arch, width, norm, frozen = m.pop("arch"), float(m.pop("width")), m.pop("norm"), m.pop("frozen_bn")
+def maskrcnn_from_config(cfg: Detect | dict, load_init: bool = True) -> MaskRCNN:
+    """Build from a ``detect`` config (typed; a dict, e.g. a model file's, is checked into one);
+    with ``load_init`` load ``cfg.init`` into the body."""
+    cfg = typed(cfg)
+    m = {k: v for k, v in cfg.model.items() if v is not None}  # unset options: the builder's defaults
+    arch, width, norm, frozen = m.pop("arch"), m.pop("width"), m.pop("norm"), m.pop("frozen_bn")
     model = build_maskrcnn(arch, width, norm, **m)
     if load_init:
-        sd = init_state_dict(cfg["init"], arch, width, cfg.get("init_file"))
+        sd = init_state_dict(cfg.init, arch, width, cfg.init_file)
         if sd is not None:
-            load_body_state_dict(body_of(model), sd, what=f"init {cfg['init']}")
+            load_body_state_dict(body_of(model), sd, what=f"init {cfg.init}")
     if frozen:
         freeze_batchnorm(body_of(model))
     return model
@@ -242,7 +245,8 @@ def evaluate_detection(model: MaskRCNN, dataset: Dataset, device: torch.device, 
 # ----------------------------------------------------------------------------- training
 
 
-def finetune_detection(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = False, progress: bool = True) -> dict:
+def finetune_detection(cfg: Detect | dict, run_dir, dataset: Dataset, *, resume: bool = False,
+                       progress: bool = True) -> dict:
     """Train Mask R-CNN on ``dataset`` as ``cfg`` (a resolved ``detect`` config) says; files in ``run_dir``.
 
     The checkpoint kept as ``model.pt`` is the one with the best box AP50 on a slice
@@ -254,25 +258,26 @@ def finetune_detection(cfg: dict, run_dir, dataset: Dataset, *, resume: bool = F
     from alp.downstream.loop import fit, fit_options
     from alp.downstream.schedule import build_scheduler
 
-    tc = cfg["train"]
-    device = resolve_device(cfg["device"])
-    torch.manual_seed(tc["seed"])
-    train, val = split_train_val(dataset, tc["val_fraction"], tc["seed"], tc["val_max_images"])
+    cfg = typed(cfg)
+    tc = cfg.train
+    device = resolve_device(cfg.device)
+    torch.manual_seed(tc.seed)
+    train, val = split_train_val(dataset, tc.val_fraction, tc.seed, tc.val_max_images)
     warn_missing_categories(train)
-    if tc["filter_empty"]:
+    if tc.filter_empty:
         train = drop_empty(train)  # the validation slice keeps its empty images, as the eval sets do
     model = maskrcnn_from_config(cfg, load_init=not resume)
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.SGD(params, lr=tc["lr"], momentum=tc["momentum"], weight_decay=tc["weight_decay"])
+    optimizer = torch.optim.SGD(params, lr=tc.lr, momentum=tc.momentum, weight_decay=tc.weight_decay)
     scheduler = build_scheduler(optimizer, tc)
-    ec = cfg["eval"]
+    ec = cfg.eval
 
     def validate(m):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # absent classes in a small slice are expected
-            return evaluate_detection(m, val, device, batch_size=ec["batch_size"], backend=ec["backend"])
+            return evaluate_detection(m, val, device, batch_size=ec.batch_size, backend=ec.backend)
 
-    return fit(model, optimizer, scheduler, lambda m, b: detection_loss(m, b, device, tc["hflip"]),
-               run_dir=run_dir, config=cfg, device=device, validate_fn=validate if val is not None else None,
+    return fit(model, optimizer, scheduler, lambda m, b: detection_loss(m, b, device, tc.hflip),
+               run_dir=run_dir, config=cfg.to_dict(), device=device, validate_fn=validate if val is not None else None,
                score_key="box_ap50", resume=resume, progress=progress, task="detect",
-               **fit_options(tc, train, collate))
+               **fit_options(tc, train, collate, tc.max_steps))

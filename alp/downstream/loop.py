@@ -19,6 +19,8 @@ from typing import Callable
 import torch
 import torch.nn as nn
 
+from alp.config import to_dict
+from alp.config_schema import TrainCommon
 from alp.downstream.loader import infinite_loader
 from alp.errors import UserError
 from alp.fileio import atomic_torch_save
@@ -31,20 +33,20 @@ class TrainingDiverged(UserError):
     """A non-finite loss stopped training; the last good checkpoint is kept."""
 
 
-def fit_options(tc: dict, train, collate: Callable) -> dict:
-    """``fit``'s keyword arguments that come straight from a checked config's ``train`` section
-    (its values of the schema's types, alp.config_schema.TrainCommon)."""
-    return {"batches": lambda epoch, skip=0: infinite_loader(train, tc["batch_size"], collate, tc["workers"],
-                                                             tc["seed"], epoch, skip),
-            "max_steps": tc["max_steps"], "val_every": tc["val_every"], "ckpt_every": tc["ckpt_every"],
-            "log_every": tc["log_every"], "amp": tc["amp"], "bf16": tc["bf16"], "clip_grad": tc["clip_grad"]}
+def fit_options(tc: TrainCommon, train, collate: Callable, max_steps: int) -> dict:
+    """``fit``'s keyword arguments that come straight from a config's typed ``train`` section
+    (alp.config_schema.TrainCommon), and ``max_steps`` (the task's: depth may count epochs)."""
+    return {"batches": lambda epoch, skip=0: infinite_loader(train, tc.batch_size, collate, tc.workers, tc.seed,
+                                                             epoch, skip),
+            "max_steps": max_steps, "val_every": tc.val_every, "ckpt_every": tc.ckpt_every,
+            "log_every": tc.log_every, "amp": tc.amp, "bf16": tc.bf16, "clip_grad": tc.clip_grad}
 
 
 # Longer than 80 lines on purpose: everything an exact resume must capture (step, epoch and
 # batch position, RNG, best score, last good step) lives in this one scope, shared by its
 # three closures (checkpoint, model, validation), instead of a state object passed around.
 def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: Callable, batches: Callable,
-        *, run_dir: str | os.PathLike, config: dict, max_steps: int, device: torch.device,
+        *, run_dir: str | os.PathLike, config, max_steps: int, device: torch.device,
         validate_fn: Callable[[nn.Module], dict] | None = None, score_key: str = "score",
         val_every: int = 0, ckpt_every: int = 0, log_every: int = 20, amp: bool = True, bf16: bool = False,
         clip_grad: float = 0.0, resume: bool = False, progress: bool = True, task: str = "") -> dict:
@@ -64,6 +66,7 @@ def fit(model: nn.Module, optimizer: torch.optim.Optimizer, scheduler, loss_fn: 
     from tqdm import tqdm
 
     run_dir = Path(run_dir)
+    config = to_dict(config)  # the checkpoints hold plain data, which loads without alp's classes
     ckpt_path = run_dir / "checkpoints" / "last.pt"
     model_path = run_dir / "model.pt"
     use_amp = bool(amp) and device.type == "cuda"

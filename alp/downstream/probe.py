@@ -38,6 +38,8 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.utils.data import DataLoader, Dataset, Subset
 
+from alp.config import typed
+from alp.config_schema import Probe
 from alp.errors import UserError
 from alp.protocol import CATEGORY_NAMES, NUM_CLASSES
 
@@ -182,7 +184,7 @@ def _targets(target: dict, size: tuple[int, int]) -> dict:
             "presence": present, "depth_sum": float(d.double().sum()), "depth_count": int(valid.sum())}
 
 
-def extract(net: nn.Module, dataset: Dataset, cfg: dict, device, *, progress: bool = False, desc: str = "features"
+def extract(net: nn.Module, dataset: Dataset, cfg: Probe, device, *, progress: bool = False, desc: str = "features"
             ) -> dict:
     """Features and targets of every image of ``dataset``, held in memory (the fit set).
 
@@ -193,11 +195,11 @@ def extract(net: nn.Module, dataset: Dataset, cfg: dict, device, *, progress: bo
     """
     from tqdm import tqdm
 
-    fc = cfg["features"]
-    size, layers = tuple(fc["size"]), [LAYERS.index(x) for x in fc["layers"]]
+    fc = cfg.features
+    size, layers = tuple(fc.size), [LAYERS.index(x) for x in fc.layers]
     out: dict[str, list] = {k: [] for k in ("maps", "pooled", "depth", "depth_weight", "semantic", "presence")}
     dsum, dcount = 0.0, 0
-    for images, targets in tqdm(_batches(dataset, fc["batch_size"], fc["workers"]), desc=desc,
+    for images, targets in tqdm(_batches(dataset, fc.batch_size, fc.workers), desc=desc,
                                 disable=not progress, dynamic_ncols=True):
         maps, pooled = _features(net, images, layers, size, device)
         out["maps"].append(maps)
@@ -346,7 +348,7 @@ def balanced_weights(y: torch.Tensor, classes: int) -> torch.Tensor:
 class Heads(nn.Module):
     """The fitted probes: standardisers and linear heads, applied to features of any image."""
 
-    def __init__(self, fit: dict, cfg: dict):
+    def __init__(self, fit: dict, cfg: Probe):
         super().__init__()
         self.cfg = cfg
         self.mean_depth = float(fit["mean_depth"])
@@ -354,24 +356,22 @@ class Heads(nn.Module):
         self.depth = self.presence = self.semantic = None
         self.depth_fit: dict = {}
         maps = None
-        if cfg["depth"]["enabled"] or cfg["semantic"]["enabled"]:
+        if cfg.depth.enabled or cfg.semantic.enabled:
             maps = _rows(self.std_maps(fit["maps"]))
-        if cfg["depth"]["enabled"]:
+        if cfg.depth.enabled:
             h, w = fit["depth"].shape[-2:]
             groups = torch.arange(len(fit["depth"])).repeat_interleave(h * w)  # the image of each row
             self.depth, self.depth_fit = fit_depth(maps, fit["depth"].flatten(), fit["depth_weight"].flatten(),
-                                                   cfg["depth"]["ridge"], groups=groups,
-                                                   folds=cfg["depth"]["folds"])
-        if cfg["presence"]["enabled"]:
-            pc = cfg["presence"]
+                                                   cfg.depth.ridge, groups=groups, folds=cfg.depth.folds)
+        if cfg.presence.enabled:
+            pc = cfg.presence
             self.presence = fit_linear_classifier(self.std_pooled(fit["pooled"]), fit["presence"], NUM_CLASSES,
-                                                  multilabel=True, weight_decay=pc["weight_decay"],
-                                                  steps=pc["steps"])
-        if cfg["semantic"]["enabled"]:
-            sc, y = cfg["semantic"], fit["semantic"].flatten()
-            cw = balanced_weights(y, NUM_CLASSES + 1) if sc["balanced"] else None
+                                                  multilabel=True, weight_decay=pc.weight_decay, steps=pc.steps)
+        if cfg.semantic.enabled:
+            sc, y = cfg.semantic, fit["semantic"].flatten()
+            cw = balanced_weights(y, NUM_CLASSES + 1) if sc.balanced else None
             self.semantic = fit_linear_classifier(maps, y, NUM_CLASSES + 1, multilabel=False, class_weight=cw,
-                                                  weight_decay=sc["weight_decay"], steps=sc["steps"])
+                                                  weight_decay=sc.weight_decay, steps=sc.steps)
 
     @torch.no_grad()
     def predict(self, maps: torch.Tensor, pooled: torch.Tensor) -> dict:
@@ -406,7 +406,7 @@ class Scorer:
         self.n_images = 0
 
     def update(self, pred: dict, targets) -> None:
-        size = tuple(self.heads.cfg["features"]["size"])
+        size = tuple(self.heads.cfg.features.size)
         for i, t in enumerate(targets):
             self.n_images += 1
             gt = t["depth"]
@@ -448,15 +448,15 @@ class Scorer:
         return out
 
 
-def score(net: nn.Module, heads: Heads, dataset: Dataset, cfg: dict, device, *, progress: bool = False,
+def score(net: nn.Module, heads: Heads, dataset: Dataset, cfg: Probe, device, *, progress: bool = False,
           desc: str = "score") -> dict:
     """The probes' scores on every image of ``dataset`` (streamed: nothing is held but the sums)."""
     from tqdm import tqdm
 
-    fc = cfg["features"]
-    size, layers = tuple(fc["size"]), [LAYERS.index(x) for x in fc["layers"]]
+    fc = cfg.features
+    size, layers = tuple(fc.size), [LAYERS.index(x) for x in fc.layers]
     scorer = Scorer(heads)
-    for images, targets in tqdm(_batches(dataset, fc["batch_size"], fc["workers"]), desc=desc,
+    for images, targets in tqdm(_batches(dataset, fc.batch_size, fc.workers), desc=desc,
                                 disable=not progress, dynamic_ncols=True):
         maps, pooled = _features(net, images, layers, size, device)
         scorer.update(heads.predict(maps, pooled), targets)
@@ -485,10 +485,10 @@ def split_holdout(dataset, fraction: float, seed: int) -> tuple[list[int], list[
     return fit, [i for i, iid in enumerate(dataset.image_ids) if iid in held]
 
 
-def run_probe(cfg: dict, repr_: str, data: str, evals: dict[str, str] | None = None, *,
+def run_probe(cfg: Probe | dict, repr_: str, data: str, evals: dict[str, str] | None = None, *,
               explicit: set[str] = frozenset(), progress: bool = False) -> dict:
     """Probe ``repr_`` (a ``repr.pt`` path, ``scratch`` or ``random``) as ``cfg`` (a resolved
-    ``probe`` config) says: fit the heads on ``data`` less its held-out share, score them on the
+    ``probe`` config, typed; a dict is checked into one) says: fit the heads on ``data`` less its held-out share, score them on the
     held-out share (``"holdout"``) and on each dataset of ``evals`` (name -> dataset dir).
 
     Returns the record ``alp probe`` writes: metrics per scored set, the backbone, the data,
@@ -499,17 +499,18 @@ def run_probe(cfg: dict, repr_: str, data: str, evals: dict[str, str] | None = N
     from alp.provenance import code_version
 
     t0 = time.perf_counter()
-    set_threads(cfg.get("torch_threads", 0))
-    device = resolve_device(cfg["device"])
+    cfg = typed(cfg)
+    set_threads(cfg.torch_threads)
+    device = resolve_device(cfg.device)
     evals = dict(evals or {})
     if "holdout" in evals:
         raise UserError("--eval name 'holdout' is taken by the held-out share of --data; choose another name")
     dataset = CocoDataset(data, load_depth=True)
     others = {name: CocoDataset(path, load_depth=True) for name, path in evals.items()}  # checked before the work
-    fit_idx, held_idx = split_holdout(dataset, cfg["data"]["holdout"], cfg["data"]["split_seed"])
-    if cfg["data"]["max_fit_images"]:
-        fit_idx = fit_idx[:cfg["data"]["max_fit_images"]]
-    net, info = probe_backbone(repr_, cfg["model"], explicit=explicit, seed=cfg["seed"])
+    fit_idx, held_idx = split_holdout(dataset, cfg.data.holdout, cfg.data.split_seed)
+    if cfg.data.max_fit_images:
+        fit_idx = fit_idx[:cfg.data.max_fit_images]
+    net, info = probe_backbone(repr_, cfg.model.to_dict(), explicit=explicit, seed=cfg.seed)
     net.to(device)
     seconds = {}
     t = time.perf_counter()
@@ -537,7 +538,7 @@ def run_probe(cfg: dict, repr_: str, data: str, evals: dict[str, str] | None = N
         "device": str(device),
         "torch_threads": torch.get_num_threads(),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "code_version": code_version(), "config": cfg,
+        "code_version": code_version(), "config": cfg.to_dict(),
     }
 
 

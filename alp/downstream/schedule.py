@@ -30,9 +30,12 @@ def lr_lambda(step: int, *, max_steps: int, warmup_steps: int, warmup_factor: fl
     return warm * decay
 
 
-def build_scheduler(optimizer: torch.optim.Optimizer, tcfg: dict) -> torch.optim.lr_scheduler.LambdaLR:
-    """LambdaLR of :func:`lr_lambda` with a checked ``train`` section's ``max_steps``,
-    ``warmup_steps``, ``warmup_factor``, ``schedule``, ``milestones`` and ``gamma`` (the schema
-    checks the schedule's name; LambdaLR calls the multiplier at step 0 as it is built)."""
-    kw = {k: tcfg[k] for k in ("max_steps", "warmup_steps", "warmup_factor", "schedule", "milestones", "gamma")}
+def build_scheduler(optimizer: torch.optim.Optimizer, tcfg, max_steps: int | None = None
+                    ) -> torch.optim.lr_scheduler.LambdaLR:
+    """LambdaLR of :func:`lr_lambda` with a checked ``train`` section's (typed or a dict)
+    ``max_steps`` (or ``max_steps`` given), ``warmup_steps``, ``warmup_factor``, ``schedule``,
+    ``milestones`` and ``gamma`` (the schema checks the schedule's name; LambdaLR calls the
+    multiplier at step 0 as it is built)."""
+    kw = {k: tcfg[k] for k in ("warmup_steps", "warmup_factor", "schedule", "milestones", "gamma")}
+    kw["max_steps"] = tcfg["max_steps"] if max_steps is None else max_steps
     return torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: lr_lambda(s, **kw))

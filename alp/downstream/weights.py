@@ -53,17 +53,23 @@ def init_state_dict(init: str, arch: str, width: float, init_file: str | None = 
 BACKBONE_META_KEYS = ("arch", "width", "norm")
 
 
-def adopt_init_backbone(cfg: dict, explicit: set[str] = frozenset()) -> list[str]:
+def adopt_init_backbone(cfg, explicit: set[str] = frozenset()):
     """Take ``model.arch/width/norm`` from an init file's metadata (``alp pretrain``'s
     repr.pt records them), except keys the user set explicitly (``explicit``, e.g. ``{"width"}``),
-    which stay and are checked strictly at load. Edits ``cfg`` in place; returns notes on what changed."""
-    init = str(cfg.get("init"))
+    which stay and are checked strictly at load. Returns ``(config, notes on what changed)``:
+    the typed config, checked again with the file's values when any was taken (so they are of
+    the schema's types too)."""
+    from alp.config import check_config, merge, typed
+
+    cfg = typed(cfg)
+    init = str(cfg.init)
     if init in ("scratch", "imagenet") or not Path(init).is_file():
-        return []
+        return cfg, []
     _, meta = unwrap_state_dict(torch_load(init, "init checkpoint"))
-    notes = []
+    notes, taken = [], {}
     for key in BACKBONE_META_KEYS:
-        if key in cfg["model"] and key in meta and key not in explicit and meta[key] != cfg["model"][key]:
-            notes.append(f"model.{key}={meta[key]} (from {init}; config had {cfg['model'][key]})")
-            cfg["model"][key] = meta[key]
-    return notes
+        have = cfg.model.get(key)
+        if key in cfg.model and key in meta and key not in explicit and meta[key] != have:
+            notes.append(f"model.{key}={meta[key]} (from {init}; config had {have})")
+            taken[key] = meta[key]
+    return (check_config(merge(cfg, {"model": taken})) if taken else cfg), notes

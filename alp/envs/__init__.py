@@ -51,7 +51,11 @@ def _register() -> None:
 _register()
 
 
-def make_vector_env(env_cfg: dict | None, num_envs: int, seed: int = 0, **kw):
+def make_vector_env(env_cfg, num_envs: int, seed: int = 0, **kw):
+    """``num_envs`` DoomEnvs in worker processes from a config's ``env:`` section (typed, as
+    ``cfg.env``, or a dict of DoomEnv's arguments; None: DoomEnv's defaults), worker ``i`` seeded
+    ``seed + i``. The workers get the section's plain dict."""
     from alp.envs.vector import DoomVectorEnv
 
+    env_cfg = env_cfg.to_dict() if hasattr(env_cfg, "to_dict") else env_cfg
     return DoomVectorEnv(env_cfg or {}, num_envs=num_envs, seed=seed, **kw)

@@ -8,15 +8,11 @@ import vizdoom as vzd
 
 from alp.envs.lifetime import bind_engine
 from alp.envs.prepare import OBSTACLES, prepare_wad
+from alp.config_schema import parse_wxh  # noqa: F401  (the one parser of WxH; re-exported)
 from alp.envs.scenes import SceneSpec
 from alp.errors import UserError
 
 
-def parse_wxh(text: str) -> tuple[int, int]:
-    """``"160x120"`` -> ``(160, 120)``: width and height in pixels (the one parser of ``env.resolution``
-    and ``env.obs_size``, whose form the schema checks); ValueError for anything else."""
-    w, h = str(text).lower().split("x")
-    return int(w), int(h)
 
 
 def resolutions() -> dict[str, "vzd.ScreenResolution"]:

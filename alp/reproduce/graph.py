@@ -66,7 +66,7 @@ def source_hash(kind: str) -> str:
 def learner_threads(cfg: dict) -> int:
     """Torch threads a pretraining config's update runs on (0: torch's default, all cores)."""
     # an SSL config has neither key (0); ``or`` so that learner_threads 0 falls back to torch_threads
-    return int(cfg.get("learner_threads") or cfg.get("torch_threads") or 0)
+    return cfg.get("learner_threads") or cfg.get("torch_threads") or 0
 
 
 @dataclass
@@ -205,7 +205,7 @@ class Planner:
 
     # ---- nodes ------------------------------------------------------------------------
     def eval_node(self, split: str) -> Node:
-        cfg = load_config("collect_eval", self.scale, self.ov.get("collect_eval", []))
+        cfg = load_config("collect_eval", self.scale, self.ov.get("collect_eval", [])).to_dict()  # edited, hashed
         cfg["images_per_scene"] = cfg["images_per_scene"][split]  # the other split's count does not matter here
         key = make_key({"kind": "eval", "split": split, "config": cfg, "code": code_version("eval")})
         name = f"eval/{split}"
@@ -224,7 +224,7 @@ class Planner:
             extra.append(f"{T.FRAMES_KEY}=DIR")
         if m.weights:
             extra.append(f"{T.WEIGHTS_KEY}=PATH")
-        return load_config(m.config, self.scale, extra)
+        return load_config(m.config, self.scale, extra).to_dict()  # a plain dict: stripped and hashed
 
     def pretrain_node(self, method: str, seed: int) -> Node:
         m = T.METHODS[method]
@@ -268,7 +268,7 @@ class Planner:
             return self.nodes[name]
         overrides = [*self.ov.get("finetune", []), *self.ov.get(task, []), *(table.finetune if own else ()),
                      f"train.seed={seed}"]
-        cfg = load_config(task, self.scale, overrides)
+        cfg = load_config(task, self.scale, overrides).to_dict()  # a plain dict: stripped and hashed
         # train.bf16 (added after the cpu grid was published) enters the key only when on, so the
         # fine-tunes finished before it keep their keys and stay served
         cfg = _strip(cfg, "data", "init", "init_file", *(() if cfg["train"]["bf16"] else ("train.bf16",)))

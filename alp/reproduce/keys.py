@@ -30,7 +30,13 @@ def file_hash(path: str) -> str:
 
 
 def make_key(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=_plain).encode()).hexdigest()[:16]
+
+
+def _plain(obj):
+    """json's fallback: a typed config as its plain dict (the key of the same config as a dict),
+    anything else as its str."""
+    return obj.to_dict() if hasattr(obj, "to_dict") else str(obj)
 
 
 @dataclass

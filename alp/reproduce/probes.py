@@ -52,7 +52,7 @@ def representations(planner, table_ids: list[str], methods: set[str] | None) -> 
 def probe_data_node(planner):
     """``eval/probe``: the labelled set every probe is fitted on (an ``eval`` node, collect-eval)."""
     overrides = [*planner.ov.get("collect_eval", []), f"seed={PROBE_DATA_SEED}"]
-    cfg = load_config("collect_eval", planner.scale, overrides)
+    cfg = load_config("collect_eval", planner.scale, overrides).to_dict()  # a plain dict: edited and hashed
     cfg["images_per_scene"] = cfg["images_per_scene"]["train"]
     key = make_key({"kind": "eval", "split": "train", "purpose": "probe", "config": cfg, "code": code_version("eval")})
     name = "eval/probe"
@@ -67,7 +67,7 @@ def probe_node(planner, rep: str, seed: int):
     if name in planner.nodes:
         return planner.nodes[name]
     overrides = [*planner.ov.get("probe", []), f"seed={seed}"]
-    cfg = load_config("probe", planner.scale, overrides)
+    cfg = load_config("probe", planner.scale, overrides).to_dict()  # a plain dict: hashed
     data = probe_data_node(planner)
     evals = {split: planner.eval_node(split) for split in SPLITS}
     deps = [data.name, *(e.name for e in evals.values())]

@@ -3,7 +3,7 @@ inverse-dynamics loss (``IDMLoss``, the paper's ALP) and CPC (``CPCAuxLoss``, co
 ALP), the episode-bounded windows both draw from, and the table that builds them.
 
 Adding an auxiliary loss is one class and one entry in ``AUX_LOSSES``: a module with
-``from_config(cfg, features_dim, make_backbone)`` (the whole config; None when the config does
+``from_config(cfg, features_dim, make_backbone)`` (the whole typed config; None when the config does
 not ask for it), a ``coef`` (its weight in the PPO loss, read from its own section), and
 ``forward(batch, feats) -> {"loss": ..., other metrics}`` on a recurrent minibatch (``feats``:
 the policy backbone's features ``[T+1, n, D]``). Its metrics are logged as ``NAME/KEY``
@@ -14,6 +14,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from alp.config_schema import Pretrain
 from alp.models.heads import IDMHead, mlp
 from alp.models.policy import encode_rgb
 from alp.protocol import NUM_ACTIONS
@@ -59,16 +60,16 @@ class IDMLoss(nn.Module):
         self.coef = 1.0  # its weight in the PPO loss (idm.coef)
 
     @classmethod
-    def from_config(cls, cfg: dict, features_dim: int, make_backbone) -> "IDMLoss | None":
+    def from_config(cls, cfg: Pretrain, features_dim: int, make_backbone) -> "IDMLoss | None":
         """From the config's ``idm:`` section (None when ``enabled`` is false); ``encoder: own``
         builds its own backbone with ``make_backbone()``."""
-        icfg = cfg["idm"]
-        if not icfg["enabled"]:
+        icfg = cfg.idm
+        if not icfg.enabled:
             return None
-        enc = make_backbone() if icfg["encoder"] == "own" else None
-        loss = cls(features_dim, icfg["k"], NUM_ACTIONS, enc, icfg["proj_hidden"], icfg["proj_dim"],
-                   icfg["pred_hidden"], icfg["max_windows"])
-        loss.coef = icfg["coef"]
+        enc = make_backbone() if icfg.encoder == "own" else None
+        loss = cls(features_dim, icfg.k, NUM_ACTIONS, enc, icfg.proj_hidden, icfg.proj_dim, icfg.pred_hidden,
+                   icfg.max_windows)
+        loss.coef = icfg.coef
         return loss
 
     def forward(self, batch: dict, feats: torch.Tensor | None) -> dict[str, torch.Tensor]:
@@ -110,15 +111,14 @@ class CPCAuxLoss(nn.Module):
         self.coef = 1.0  # its weight in the PPO loss (contrastive.coef)
 
     @classmethod
-    def from_config(cls, cfg: dict, features_dim: int, make_backbone) -> "CPCAuxLoss | None":
+    def from_config(cls, cfg: Pretrain, features_dim: int, make_backbone) -> "CPCAuxLoss | None":
         """From the config's ``contrastive:`` section (contrastive ALP, issue 11: CPC on ``M_repr``
         beside IDM); None when the section is absent or its ``type`` is none."""
-        ccfg = cfg.get("contrastive")
-        if not ccfg or ccfg.get("type", "none") == "none":  # the schema allows cpc and none
+        ccfg = cfg.contrastive
+        if ccfg is None or ccfg.type == "none":  # the schema allows cpc and none (unset: none)
             return None
-        loss = cls(features_dim, ccfg["proj_hidden"], ccfg["proj_dim"], ccfg["pred_hidden"], ccfg["max_offset"],
-                   ccfg["max_anchors"])
-        loss.coef = ccfg.get("coef", 1.0)
+        loss = cls(features_dim, ccfg.proj_hidden, ccfg.proj_dim, ccfg.pred_hidden, ccfg.max_offset, ccfg.max_anchors)
+        loss.coef = ccfg.coef
         return loss
 
     def forward(self, batch: dict, feats: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -143,7 +143,7 @@ class CPCAuxLoss(nn.Module):
 AUX_LOSSES: dict[str, type] = {"idm": IDMLoss, "cpc": CPCAuxLoss}
 
 
-def build_aux_losses(cfg: dict, features_dim: int, make_backbone) -> dict[str, nn.Module]:
+def build_aux_losses(cfg: Pretrain, features_dim: int, make_backbone) -> dict[str, nn.Module]:
     """The auxiliary losses a config asks for, by name, in ``AUX_LOSSES``'s order."""
     out = {}
     for name, cls in AUX_LOSSES.items():

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from alp.config import check_config
+from alp.config import check_config, to_dict
+from alp.config_schema import Pretrain
 from alp.envs.checks import check_env_config
 from alp.errors import UserError
 from alp.rl.checkpoint import CHECKPOINT, read_checkpoint
@@ -16,11 +17,11 @@ from alp.rl.checkpoint import CHECKPOINT, read_checkpoint
 # uses; nothing that the numbers it computes depend on.
 RESUME_MAY_CHANGE = ("log.progress", "log.checkpoint_every", "log.map_every", "log.snapshot_frames", "torch_threads", "learner_threads")
 
-def check_pretrain_config(cfg: dict) -> dict:
-    """The config the run reads: checked against the schema (``alp.config_schema``; a one-line
-    error for a value no run can use, also for a config built in code rather than by
-    ``load_config``), each value of its key's type, so the trainer re-casts nothing."""
-    return check_config(cfg)
+def check_pretrain_config(cfg: Pretrain | dict) -> Pretrain:
+    """The typed config the run reads. One from ``load_config`` was checked there and is taken as
+    it is; a dict (a config built in code) is checked against the schema here (a one-line error
+    for a value no run can use), so every value is of its key's type and the trainer re-casts nothing."""
+    return cfg if isinstance(cfg, Pretrain) else check_config(cfg)
 
 
 def config_changes(old: dict, new: dict, may_change=RESUME_MAY_CHANGE) -> list[str]:
@@ -36,7 +37,7 @@ def config_changes(old: dict, new: dict, may_change=RESUME_MAY_CHANGE) -> list[s
             if a.get(k) != b.get(k) and k not in may_change]
 
 
-def check_start(cfg: dict, run_dir: Path, resume: bool, ckpt_path: Path, device) -> dict | None:
+def check_start(cfg: Pretrain, run_dir: Path, resume: bool, ckpt_path: Path, device) -> dict | None:
     """Check the config, the run dir and (on resume) the checkpoint; create nothing.
 
     Returns the checkpoint on resume (loaded once, here), else None. ``cfg`` has passed
@@ -47,13 +48,13 @@ def check_start(cfg: dict, run_dir: Path, resume: bool, ckpt_path: Path, device)
         raise UserError(f"run dir {run_dir} already holds a run; pass --resume or pick another --out")
     if run_dir.exists() and not run_dir.is_dir():
         raise UserError(f"--out {run_dir} is a file; pick a directory")
-    check_env_config(cfg["env"])
+    check_env_config(cfg.env)
     # the networks' rules (method, core, encoders, representation) are the schema's, checked
     # already; the networks are built once, by the trainer (a failure there removes a new run dir)
     if not resume:
         return None
     ckpt = read_checkpoint(ckpt_path, device)
-    changed = config_changes(ckpt.get("config") or {}, cfg)
+    changed = config_changes(to_dict(ckpt.get("config") or {}), cfg.to_dict())
     if changed:
         raise UserError(f"--resume keeps the run's config; these differ from the checkpoint's: "
                         f"{', '.join(changed)} (only {', '.join(RESUME_MAY_CHANGE)} may change)")

@@ -56,9 +56,9 @@ def policy_from_run(run_dir: Path, cfg: dict, checkpoint: str):
     from alp.rl.checkpoint import CHECKPOINT
     from alp.rl.networks import build_networks
 
-    if cfg["method"]["policy"] in ("random", "map"):  # no network acts (map: see evaluate_policy)
+    if cfg.method.policy in ("random", "map"):  # no network acts (map: see evaluate_policy)
         return None
-    torch.manual_seed(cfg["seed"])  # as Pretrainer, right before build_networks (cfg: run_config's, typed)
+    torch.manual_seed(cfg.seed)  # as Pretrainer, right before build_networks (cfg: run_config's, typed)
     nets = build_networks(cfg)
     if checkpoint == "final":
         path = run_dir / CHECKPOINT
@@ -88,21 +88,21 @@ def evaluate_policy(run_dir: str | os.PathLike, split: str = "train", episodes_p
     if not cfg_path.exists():
         raise UserError(f"no config.yaml in {run_dir}; valid: a run dir of `alp pretrain`")
     cfg = run_config(cfg_path)
-    torch.set_num_threads(cfg.get("torch_threads") or 1)  # batch-1 steps: more threads only contend
+    torch.set_num_threads(cfg.torch_threads)  # batch-1 steps: more threads only contend
     ac = policy_from_run(run_dir, cfg, checkpoint)
     explorers = None
-    if cfg["method"]["policy"] == "map":  # the occupancy-map explorer has no checkpointed weights
-        explorers = ExplorerPool(1, cfg.get("explorer"))
-    steps = int(max_steps or cfg["env"]["max_steps"])
+    if cfg.method.policy == "map":  # the occupancy-map explorer has no checkpointed weights
+        explorers = ExplorerPool(1, cfg.explorer.to_dict() if cfg.explorer else None)
+    steps = int(max_steps or cfg.env.max_steps)
     occupancy = {}  # map explorer: its map of each scene's first episode, for a picture
 
     def on_episode(scene: str, index: int, path: np.ndarray) -> None:
         if explorers is not None and index == 0:
             occupancy[scene] = (explorers.explorers[0].map, path[:, :2])
 
-    out = evaluate_actor(ac, cfg["env"], split, episodes_per_scene, seed, steps, explorers, progress,
-                         f"eval-policy {cfg.get('name')} {checkpoint} {scene_label(split)}", on_episode)
-    return {"run": str(run_dir), "method": cfg.get("name"), "checkpoint": checkpoint, **out, "occupancy": occupancy}
+    out = evaluate_actor(ac, cfg.env.to_dict(), split, episodes_per_scene, seed, steps, explorers, progress,
+                         f"eval-policy {cfg.name} {checkpoint} {scene_label(split)}", on_episode)
+    return {"run": str(run_dir), "method": cfg.name, "checkpoint": checkpoint, **out, "occupancy": occupancy}
 
 
 def fixed_episodes(split: str | list[str], episodes_per_scene: int, seed: int) -> list[tuple[str, int, dict]]:

@@ -10,6 +10,7 @@ import time
 
 import torch
 
+from alp.config_schema import Pretrain
 from alp.protocol import NUM_ACTIONS
 from alp.rl import distributed as ddp
 from alp.rl.rewards import RewardNormalizer, RewardTrainer
@@ -21,29 +22,27 @@ from alp.rl.storage import RolloutStorage
 
 
 class Learner:
-    def __init__(self, cfg: dict, nets: Networks, num_envs: int, device: torch.device, distributed: bool):
+    def __init__(self, cfg: Pretrain, nets: Networks, num_envs: int, device: torch.device, distributed: bool):
         self.cfg, self.nets, self.device = cfg, nets, device
         self.distributed = distributed
         grad_hook = ddp.all_reduce_grads if distributed else None
-        speed = cfg.get("speed") or {}
-        self.ppo = PPO.from_config(cfg["ppo"], nets.actor_critic, nets.aux_losses,
+        self.ppo = PPO.from_config(cfg.ppo, nets.actor_critic, nets.aux_losses,
                                    {name: loss.coef for name, loss in nets.aux_losses.items()},
                                    grad_hook,
-                                   autocast_device=autocast_device(device, bool(speed.get("bf16"))))
+                                   # speed.bf16 is optional (the cache keys): unset is fp32
+                                   autocast_device=autocast_device(device, cfg.speed.bf16 is True))
         self.reward_trainer = None
         if nets.reward_model is not None:
-            r = cfg["reward"]
-            self.reward_trainer = RewardTrainer(nets.reward_model, r["lr"], r["epochs"], r["num_minibatches"], None,
-                                                grad_hook)
-        norm = cfg["ppo"]["normalize_rewards"]
-        self.normalizer = RewardNormalizer(num_envs, cfg["ppo"]["gamma"],
-                                           mode=norm if isinstance(norm, str) else "returns")
+            r = cfg.reward
+            self.reward_trainer = RewardTrainer(nets.reward_model, r.lr, r.epochs, r.num_minibatches, None, grad_hook)
+        norm = cfg.ppo.normalize_rewards
+        self.normalizer = RewardNormalizer(num_envs, cfg.ppo.gamma, mode=norm if isinstance(norm, str) else "returns")
 
     def update(self, s: RolloutStorage, state: torch.Tensor, frac: float, timing: dict) -> dict[str, float]:
         """One update from the filled storage ``s`` (``state``: the recurrent state after its
         last step); ``frac`` in [0, 1) is the share of the run done, for the annealed
         schedules. Adds its seconds to ``timing["reward"]`` and ``timing["update"]``."""
-        cfg, pcfg = self.cfg, self.cfg["ppo"]
+        pcfg = self.cfg.ppo
         T, N = s.num_steps, s.num_envs
         t0 = time.perf_counter()
         metrics: dict[str, float] = {}
@@ -55,12 +54,12 @@ class Learner:
             raw, cache = self.reward_trainer.rewards(frames, feats)
             raw = raw.view(T, N)                                           # r_t = r(o_{t+1})
             metrics["reward/intrinsic_raw"] = float(raw.mean())
-            rewards = self.normalizer(raw.cpu()).to(self.device) if pcfg["normalize_rewards"] else raw
+            rewards = self.normalizer(raw.cpu()).to(self.device) if pcfg.normalize_rewards else raw
             metrics["reward/intrinsic"] = float(rewards.mean())
         else:
             rewards = torch.zeros(T, N, device=self.device)
         s.rewards.copy_(rewards)
-        advantages, returns = gae(s.rewards, s.values, s.dones, pcfg["gamma"], pcfg["gae_lambda"])
+        advantages, returns = gae(s.rewards, s.values, s.dones, pcfg.gamma, pcfg.gae_lambda)
         # a policy that collapses to one action shows here first (issue 11: CRL's spin)
         metrics["policy/advantage_mean"] = float(advantages.mean())
         metrics["policy/advantage_std"] = float(advantages.std())

@@ -14,6 +14,7 @@ from typing import Callable, Iterable
 import torch
 import torch.nn as nn
 
+from alp.config_schema import PPO as PPOConfig
 from alp.models.policy import ActorCritic
 from alp.rl.storage import RolloutStorage
 
@@ -65,16 +66,16 @@ class PPO:
         self.lr_anneal, self.clip_anneal = lr_anneal, clip_anneal
 
     @classmethod
-    def from_config(cls, cfg: dict, actor_critic, aux_losses, aux_coefs, grad_hook=None,
+    def from_config(cls, cfg: PPOConfig, actor_critic, aux_losses, aux_coefs, grad_hook=None,
                     autocast_device: str | None = None) -> "PPO":
-        ppo = cls(actor_critic, aux_losses, aux_coefs, lr=cfg["lr"], eps=cfg["eps"], epochs=cfg["epochs"],
-                  num_minibatches=cfg["num_minibatches"], value_coef=cfg["value_coef"],
-                  entropy_coef=cfg["entropy_coef"], max_grad_norm=cfg["max_grad_norm"],
-                  clip_value_loss=cfg["clip_value_loss"], grad_hook=grad_hook,
-                  # ppo.normalize_advantages is Optional in the schema (its cache keys): unset is false
-                  normalize_advantages=bool(cfg.get("normalize_advantages")), autocast_device=autocast_device,
-                  clip=cfg["clip"], lr_anneal=cfg["lr_anneal"], clip_anneal=cfg["clip_anneal"])
-        return ppo
+        """PPO with the values of the typed ``ppo:`` section ``cfg``."""
+        return cls(actor_critic, aux_losses, aux_coefs, lr=cfg.lr, eps=cfg.eps, epochs=cfg.epochs,
+                   num_minibatches=cfg.num_minibatches, value_coef=cfg.value_coef,
+                   entropy_coef=cfg.entropy_coef, max_grad_norm=cfg.max_grad_norm,
+                   clip_value_loss=cfg.clip_value_loss, grad_hook=grad_hook,
+                   # ppo.normalize_advantages is Optional in the schema (its cache keys): unset is false
+                   normalize_advantages=cfg.normalize_advantages is True, autocast_device=autocast_device,
+                   clip=cfg.clip, lr_anneal=cfg.lr_anneal, clip_anneal=cfg.clip_anneal)
 
     def set_progress(self, frac: float) -> tuple[float, float]:
         """PPO's own schedule: lr and clip linearly annealed to 0 over the run (DD-PPO), where

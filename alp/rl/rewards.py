@@ -12,7 +12,7 @@ are the novelty of the frame an action leads to, r_t = r(o_{t+1}).
 
 Adding a reward is one class and one entry in ``REWARDS``: decorate the class with
 ``@register_reward("name")`` and give it ``from_config(cfg, features_dim, make_backbone,
-policy_backbone, generator)`` (``cfg``: the ``reward:`` section) and the interface of
+policy_backbone, generator)`` (``cfg``: the typed ``reward:`` section, read by attribute) and the interface of
 ``RNDReward``: ``rewards(rgb, feats) -> (rewards [B], cache)`` without gradient, ``loss(rgb,
 feats, cache) -> {"loss": ..., ...}`` for ``RewardTrainer``, optionally ``after_update()``
 and ``shared_parameters()``. ``reward.type=name`` then selects it (docs/architecture.md).
@@ -25,6 +25,7 @@ import torch
 import torch.nn as nn
 
 from alp.config import add_reward_type
+from alp.config_schema import Reward
 from alp.errors import UserError
 from alp.models.heads import CRLHead, RNDHead, augment
 from alp.models.policy import encode_float, encode_rgb
@@ -183,19 +184,20 @@ class RNDReward(nn.Module):
 
 
     @classmethod
-    def from_config(cls, cfg: dict, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
+    def from_config(cls, cfg: Reward, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
                     generator: torch.Generator | None = None) -> nn.Module:
         """``reward.type=rnd``: on an own backbone (trained, with a frozen random target backbone),
         on the policy's detached features, or on a momentum copy of the policy backbone."""
-        if cfg["encoder"] == "momentum":  # contrastive ALP (appendix C): the reward reads a momentum copy
-            return MomentumRNDReward(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], policy_backbone,
+        if cfg.encoder == "momentum":  # contrastive ALP (appendix C): the reward reads a momentum copy
+            # reward.momentum is optional (the cache keys): unset is MOMENTUM
+            return MomentumRNDReward(features_dim, cfg.rnd_hidden, cfg.rnd_out, policy_backbone,
                                      cfg.get("momentum", MOMENTUM))
         # encoder=shared is refused by the schema for rnd (the RND error on a trained backbone can be
         # driven to 0 by making its features constant)
-        own = cfg["encoder"] == "own"
+        own = cfg.encoder == "own"
         enc = make_backbone() if own else None
         target = make_backbone() if own else None
-        return cls(features_dim, cfg["rnd_hidden"], cfg["rnd_out"], enc, target)
+        return cls(features_dim, cfg.rnd_hidden, cfg.rnd_out, enc, target)
 
 
 def view_arguments(views: dict | None) -> dict:
@@ -280,20 +282,20 @@ class CRLReward(nn.Module):
 
 
     @classmethod
-    def from_config(cls, cfg: dict, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
+    def from_config(cls, cfg: Reward, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
                     generator: torch.Generator | None = None) -> nn.Module:
         """``reward.type=crl``: on an own backbone, on the policy backbone (frozen, or trained by
         the InfoNCE with ``encoder=shared``), or with the reward on a momentum copy of it."""
-        view_stats = cfg.get("view_stats") or "update"  # optional key: unset keeps the old behaviour
-        if cfg["encoder"] == "momentum":
-            return MomentumCRLReward(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"],
+        view_stats = cfg.view_stats or "update"  # optional key: unset keeps the old behaviour
+        if cfg.encoder == "momentum":
+            return MomentumCRLReward(features_dim, cfg.crl_hidden, cfg.crl_out, cfg.temperature,
                                      policy_backbone, cfg.get("momentum", MOMENTUM), generator,
-                                     views=cfg.get("views"), view_stats=view_stats)
-        own = cfg["encoder"] == "own"
+                                     views=cfg.views, view_stats=view_stats)
+        own = cfg.encoder == "own"
         enc = make_backbone() if own else None
-        return cls(features_dim, cfg["crl_hidden"], cfg["crl_out"], cfg["temperature"], enc,
-                   None if own else policy_backbone, generator, train_shared=cfg["encoder"] == "shared",
-                   views=cfg.get("views"), view_stats=view_stats, draws=cfg.get("draws") or 1)
+        return cls(features_dim, cfg.crl_hidden, cfg.crl_out, cfg.temperature, enc,
+                   None if own else policy_backbone, generator, train_shared=cfg.encoder == "shared",
+                   views=cfg.views, view_stats=view_stats, draws=cfg.draws or 1)
 
 
 class MomentumRNDReward(RNDReward):
@@ -383,11 +385,13 @@ class RewardTrainer:
         return {k: v / max(count, 1) for k, v in sums.items()}
 
 
-def build_reward_model(cfg: dict, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
+def build_reward_model(cfg: Reward | dict, features_dim: int, make_backbone, policy_backbone: nn.Module | None,
                        generator: torch.Generator | None = None) -> nn.Module | None:
-    """The reward model of the ``reward:`` section ``cfg`` (None for ``type: none``), built by its
-    class in ``REWARDS``; ``make_backbone()`` builds a fresh backbone."""
-    kind = cfg["type"]  # one of REWARDS or none, and reward.encoder one of four: the schema's checks
+    """The reward model of the typed ``reward:`` section ``cfg`` (a dict is validated into one;
+    None for ``type: none``), built by its class in ``REWARDS``; ``make_backbone()`` builds a
+    fresh backbone."""
+    cfg = Reward.coerce(cfg)
+    kind = cfg.type  # one of REWARDS or none, and reward.encoder one of four: the schema's checks
     if kind == "none":
         return None
     return REWARDS[kind].from_config(cfg, features_dim, make_backbone, policy_backbone, generator)

@@ -13,6 +13,7 @@ import numpy as np
 from torch.utils.tensorboard import SummaryWriter
 from tqdm import tqdm
 
+from alp.config_schema import Pretrain
 from alp.envs.scenes import scene_label
 from alp.eval.maps import render_scene_maps
 
@@ -20,10 +21,10 @@ from alp.eval.maps import render_scene_maps
 class RunLog:
     """The main rank's logs of a run in ``run_dir``; all calls are no-ops when not ``enabled``."""
 
-    def __init__(self, run_dir: Path, cfg: dict, enabled: bool, resume_frames: int | None = None):
+    def __init__(self, run_dir: Path, cfg: Pretrain, enabled: bool, resume_frames: int | None = None):
         self.run_dir, self.cfg, self.enabled = Path(run_dir), cfg, enabled
-        self.interval = max(1, cfg["log"]["interval"])
-        self.map_every = cfg["log"]["map_every"]
+        self.interval = cfg.log.interval  # >= 1: the schema's
+        self.map_every = cfg.log.map_every
         self.tb = None
         if enabled:
             # Scalars are logged at step = frames: purge what a killed run wrote after its checkpoint.
@@ -32,9 +33,9 @@ class RunLog:
 
     def progress(self, total: int, initial: int) -> tqdm | None:
         """A progress bar over updates (``log.progress``), or None."""
-        if not (self.enabled and self.cfg["log"]["progress"]):
+        if not (self.enabled and self.cfg.log.progress):
             return None
-        desc = f"pretrain {self.cfg.get('name')} {scene_label(self.cfg['env']['scenes'])}"
+        desc = f"pretrain {self.cfg.name} {scene_label(self.cfg.env.scenes)}"
         return tqdm(total=total, initial=initial, desc=desc, unit="upd", dynamic_ncols=True)
 
     @staticmethod

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from alp.config import save_config
+from alp.config_schema import Pretrain
 from alp.errors import UserError
 from alp.data.frame_store import FrameStore
 from alp.envs import make_vector_env
@@ -53,26 +54,28 @@ from alp.rl.storage import RolloutStorage
 class Pretrainer:
     """Runs Stage 1 for one method config into ``run_dir``."""
 
-    def __init__(self, cfg: dict, run_dir: str | os.PathLike, resume: bool = False, max_updates: int | None = None,
-                 log: bool = True):
-        cfg = check_pretrain_config(cfg)  # a typed copy: the values below need no int()
+    def __init__(self, cfg: Pretrain | dict, run_dir: str | os.PathLike, resume: bool = False,
+                 max_updates: int | None = None, log: bool = True):
+        cfg = check_pretrain_config(cfg)  # the typed config (a dict built in code is checked here, once)
         self.cfg = cfg
         self.run_dir = Path(run_dir)
-        if cfg["ppo"].get("overlap") and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        if cfg.ppo.overlap and int(os.environ.get("WORLD_SIZE", "1")) > 1:
             raise UserError("ppo.overlap=true with DD-PPO (WORLD_SIZE > 1) is not supported; valid: ppo.overlap=false")
-        self.dist = ddp.init_from_env(cfg["device"])
+        self.dist = ddp.init_from_env(cfg.device)
         self.rank, self.is_main, self.device = self.dist.rank, self.dist.is_main, self.dist.device
         self.log_enabled = log and self.is_main
-        torch.set_num_threads(cfg["torch_threads"])
+        torch.set_num_threads(cfg.torch_threads)
         # The env workers sleep during the update, so it may use more cores than acting does.
         self.act_threads = torch.get_num_threads()
-        self.learner_threads = cfg["learner_threads"] or self.act_threads
-        self.num_envs = cfg["num_envs"]
-        self.T = cfg["ppo"]["num_steps"]
-        self.num_updates = max(1, cfg["total_frames"] // (self.T * self.num_envs * self.dist.world_size))
+        self.learner_threads = cfg.learner_threads or self.act_threads
+        self.num_envs = cfg.num_envs
+        self.T = cfg.ppo.num_steps
+        self.num_updates = max(1, cfg.total_frames // (self.T * self.num_envs * self.dist.world_size))
         self.max_updates = max_updates  # stop early (tests, benchmarks) without changing the schedule
-        # map_explorer (issue 11): one occupancy-map explorer per env (made here: it checks its keys)
-        explorers = ExplorerPool(self.num_envs, cfg.get("explorer")) if cfg["method"]["policy"] == "map" else None
+        # map_explorer (issue 11): one occupancy-map explorer per env, on the keys explorer: sets
+        explorers = None
+        if cfg.method.policy == "map":
+            explorers = ExplorerPool(self.num_envs, cfg.explorer.to_dict() if cfg.explorer else None)
         # Everything is checked before anything is created: a run that cannot start
         # leaves no run dir behind (so the corrected command is not refused).
         ckpt_path = checkpoint_path(self.run_dir, self.rank)
@@ -90,18 +93,18 @@ class Pretrainer:
                 shutil.rmtree(self.run_dir, ignore_errors=True)
             raise
 
-    def _build(self, cfg: dict, ckpt: dict | None, explorers: ExplorerPool | None) -> None:
+    def _build(self, cfg: Pretrain, ckpt: dict | None, explorers: ExplorerPool | None) -> None:
         """Create the run: dir, networks, optimisers, envs, collector, logs (and restore ``ckpt``)."""
         resume = ckpt is not None
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if self.is_main and not resume:
             save_config(cfg, self.run_dir / "config.yaml")
-        self._build_learning(cfg["seed"])
-        self.env_seed = cfg["seed"] + 100003 * self.rank
-        self.envs = make_vector_env(cfg["env"], self.num_envs, self.env_seed)
+        self._build_learning(cfg.seed)
+        self.env_seed = cfg.seed + 100003 * self.rank
+        self.envs = make_vector_env(cfg.env, self.num_envs, self.env_seed)
         obs_shape = tuple(self.envs.single_observation_space["rgb"].shape)  # (H, W, 3)
         ac = self.nets.actor_critic
-        self.storage = RolloutStorage(self.T, self.num_envs, obs_shape, cfg["model"]["hidden_size"],
+        self.storage = RolloutStorage(self.T, self.num_envs, obs_shape, cfg.model.hidden_size,
                                       None if self.learner is None else ac.backbone.features_dim, self.device,
                                       ac.state_layers)
         self.update = 0
@@ -113,19 +116,19 @@ class Pretrainer:
         # (measured: 2 threads beside the acting thread were no faster for rnd_alp, and slowed ppo_sf's
         # acting, docs/benchmarks.md)
         self.overlap = None
-        if self.learner is not None and cfg["ppo"].get("overlap"):
-            self.overlap = Overlap(ac, self.storage, self.act_threads, cfg["seed"] + 1000 * self.rank + 500009)
+        if self.learner is not None and cfg.ppo.overlap:
+            self.overlap = Overlap(ac, self.storage, self.act_threads, cfg.seed + 1000 * self.rank + 500009)
         actor = Actor(None if self.learner is None else (self.overlap.acting if self.overlap else ac), self.np_rng,
                       explorers, generator=self.overlap.generator if self.overlap else None)
-        self.sampler = Sampler(self.envs, actor, self.storage, self.episodes, cfg["env_groups"], self.device)
+        self.sampler = Sampler(self.envs, actor, self.storage, self.episodes, cfg.env_groups, self.device)
         self.collector = None
-        if cfg["collect"]["enabled"] and self.is_main:
-            scenes = [s.name for s in resolve_scenes(cfg["env"]["scenes"])]
-            c = cfg["collect"]
-            self.collector = Collector(self.run_dir / "dataset", scenes, c["images_per_scene"], c["events"],
+        if cfg.collect.enabled and self.is_main:
+            scenes = [s.name for s in resolve_scenes(cfg.env.scenes)]
+            c = cfg.collect
+            self.collector = Collector(self.run_dir / "dataset", scenes, c.images_per_scene, c.events,
                                        self.num_updates, self.np_rng, resume,
-                                       {"method": cfg.get("name"), "scale": cfg.get("scale"), "stage": "pretrain"},
-                                       min_instances=c["min_instances"])
+                                       {"method": cfg.name, "scale": cfg.scale, "stage": "pretrain"},
+                                       min_instances=c.min_instances)
         self.history: list[dict] = []  # per-update metrics (tests, benchmarks)
         self.code_version = code_version()  # saved in checkpoints (repr.pt gets the one at its export)
         obs = self.sampler.reset()  # the workers were seeded with env_seed + i
@@ -133,8 +136,8 @@ class Pretrainer:
             self.load_state_dict(ckpt, obs)
         else:
             self.sampler.set_first_obs(obs)
-        if cfg["record_frames"]["enabled"] and self.is_main:
-            self.sampler.frame_store = FrameStore(self.run_dir / "frames", cfg["record_frames"]["chunk_size"],
+        if cfg.record_frames.enabled and self.is_main:
+            self.sampler.frame_store = FrameStore(self.run_dir / "frames", cfg.record_frames.chunk_size,
                                                   (ckpt.get("frame_chunks") or 0) if resume else None)
         self.runlog = RunLog(self.run_dir, cfg, self.log_enabled, self.frames if resume else None)
 
@@ -149,7 +152,7 @@ class Pretrainer:
             ddp.broadcast_module(m)
         torch.manual_seed(seed + 1000 * self.rank)
         self.np_rng = np.random.default_rng(seed + 7919 * self.rank)
-        learned = self.cfg["method"]["policy"] == "learned"  # random and map policies learn nothing
+        learned = self.cfg.method.policy == "learned"  # random and map policies learn nothing
         self.learner = Learner(self.cfg, self.nets, self.num_envs, self.device, self.dist.enabled) if learned else None
 
     # ---- one update -----------------------------------------------------------------
@@ -290,7 +293,7 @@ class Pretrainer:
                     self._export_snapshots(self.frames - self.T * self.num_envs * self.dist.world_size, self.frames)
                     self.runlog.scalars(m, self.update, self.frames, self.episodes.last_trajectories)
                     RunLog.advance(bar, m)
-                    every = self.cfg["log"]["checkpoint_every"]
+                    every = self.cfg.log.checkpoint_every
                     if (every and self.update % every == 0) or collected:
                         self.save_checkpoint()
                     if ddp.any_rank(stop.requested):  # rank 0's signal stops every rank
@@ -313,7 +316,7 @@ class Pretrainer:
         learner = self.learner.state_dict() if self.learner else {"ppo_optimizer": None, "reward_optimizer": None,
                                                                   "normalizer": None}
         ckpt = {
-            "update": self.update, "frames": self.frames, "config": self.cfg,
+            "update": self.update, "frames": self.frames, "config": self.cfg.to_dict(),  # plain data: loads without alp's classes
             "models": {k: m.state_dict() for k, m in self.nets.modules().items()},
             **learner,
             "storage": self.storage.state_dict(),
@@ -344,7 +347,7 @@ class Pretrainer:
             self.overlap.sync()  # the acting copy encodes the first frames below
         self.update, self.frames = ckpt["update"], ckpt["frames"]
         actions = ckpt["action_log"]
-        replay = bool(self.cfg["log"]["replay_on_resume"]) and len(actions) > 0
+        replay = self.cfg.log.replay_on_resume and len(actions) > 0
         if replay:
             t0 = time.perf_counter()
             restarts = [tuple(e) for e in (ckpt.get("restarts") or {}).get("log", [])]
@@ -386,7 +389,7 @@ class Pretrainer:
         """``log.snapshot_frames``: export the representation as ``snapshots/repr-F.pt`` for each
         F this update passed (before < F <= after). Before the update's checkpoint, so a run
         killed in between redoes the update and writes the same file again."""
-        marks = self.cfg["log"].get("snapshot_frames") or []
+        marks = self.cfg.log.snapshot_frames or []
         if not self.is_main or self.nets.representation is None:
             return
         for f in marks:
@@ -405,7 +408,7 @@ class Pretrainer:
             ddp.shutdown(self.dist)
 
 
-def pretrain(cfg: dict, run_dir: str | os.PathLike, resume: bool = False, max_updates: int | None = None,
+def pretrain(cfg: Pretrain | dict, run_dir: str | os.PathLike, resume: bool = False, max_updates: int | None = None,
              log: bool = True) -> tuple[int, Pretrainer]:
     """Build a :class:`Pretrainer`, run it, close it; returns (exit code, trainer).
 

@@ -18,7 +18,7 @@ import torch
 import torch.nn as nn
 import yaml
 
-from alp.config import save_config
+from alp.config import save_config, to_dict
 from alp.errors import UserError
 from alp.fileio import atomic_torch_save, atomic_write_text
 from alp.models.backbone import build_backbone
@@ -97,7 +97,7 @@ class ContrastiveTrainer:
         saved = frames_dir(self.cfg["data"]["frames"]).parent / "config.yaml"
         if saved.exists():
             theirs = (yaml.safe_load(saved.read_text()).get("model") or {}).get("backbone")
-            ours = self.cfg["model"]["backbone"]
+            ours = to_dict(self.cfg["model"]["backbone"])
             if theirs and any(theirs.get(k) != ours[k] for k in ("arch", "width", "norm")):
                 print(f"note: the recording run's backbone is {theirs}, this run's {ours}")
 
@@ -203,7 +203,7 @@ class ContrastiveTrainer:
             self.tb.close()
 
     def save_checkpoint(self) -> None:
-        atomic_torch_save({"step": self.step, "config": self.cfg, "model": self.model.state_dict(),
+        atomic_torch_save({"step": self.step, "config": to_dict(self.cfg), "model": self.model.state_dict(),
                            "optimizer": self.optimizer.state_dict(), "evals": self.evals,
                            "rng": {"numpy_gen": self.rng.bit_generator.state, "aug": self.aug.get_state(),
                                    "torch": torch.get_rng_state(), "python": random.getstate()}},
