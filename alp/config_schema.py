@@ -3,6 +3,8 @@
 ``alp.config`` reads the YAML files (inheritance, scales, overrides) into a dict; these
 pydantic models then check it at load, so a bad value fails before anything starts, in one
 line that names the key, the value and what is valid (``ppo.lr='abc'; valid: a number >= 0``).
+The validated model is what ``load_config`` returns and what the code reads, by attribute
+(``cfg.ppo.lr``); ``Section.to_dict`` gives the plain dict saved as YAML and hashed into keys.
 
 Why pydantic rather than OmegaConf structured configs: both are maintained and both type a
 nested config; pydantic also checks ranges (``num_envs >= 1``), choices and rules across

@@ -61,26 +61,26 @@ class IntrinsicRewardWrapper(gym.Wrapper):
         from alp.config import load_config
 
         cfg = load_config(method, scale, list(overrides))
-        r = cfg["reward"]
-        if r["type"] == "none" or r["encoder"] != "own":
-            raise UserError(f"method {method!r} has reward {r['type']} on encoder {r['encoder']}; valid: a method "
+        r = cfg.reward
+        if r.type == "none" or r.encoder != "own":
+            raise UserError(f"method {method!r} has reward {r.type} on encoder {r.encoder}; valid: a method "
                             "whose reward model has its own encoder (reward.encoder=own: rnd, crl)")
         self.config, self.coef, self.device = cfg, float(coef), torch.device(device)
-        self.update_every = int(update_every or cfg["ppo"]["num_steps"] * cfg["num_envs"])
+        self.update_every = int(update_every or cfg.ppo.num_steps * cfg.num_envs)
         if self.update_every < 2:
             raise UserError(f"update_every {update_every!r}; valid: 2 or more frames per update")
-        b = cfg["model"]["backbone"]
+        b = cfg.model.backbone
         self.generator = torch.Generator().manual_seed(int(seed))  # minibatch order, CRL's views
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(int(seed))
-            make_backbone = lambda: build_backbone(b["arch"], b["width"], b["norm"], b["input_pool"])  # noqa: E731
+            make_backbone = lambda: build_backbone(b.arch, b.width, b.norm, b.input_pool)  # noqa: E731
             dim = make_backbone().features_dim
             self.reward_model = build_reward_model(r, dim, make_backbone, None, self.generator).to(self.device)
-        self.reward_trainer = RewardTrainer(self.reward_model, r["lr"], r["epochs"], r["num_minibatches"])
-        mode = cfg["ppo"]["normalize_rewards"] if normalize is None else normalize
+        self.reward_trainer = RewardTrainer(self.reward_model, r.lr, r.epochs, r.num_minibatches)
+        mode = cfg.ppo.normalize_rewards if normalize is None else normalize
         if mode is True:
             mode = "returns"  # as the trainer reads ppo.normalize_rewards=true
-        self.normalizer = RewardNormalizer(1, cfg["ppo"]["gamma"], mode) if mode else None
+        self.normalizer = RewardNormalizer(1, cfg.ppo.gamma, mode) if mode else None
         self.offset = 0.0  # "centered": the last update's mean raw reward, subtracted from each step's
         self.updates = 0
         self._frames: list[torch.Tensor] = []

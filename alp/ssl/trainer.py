@@ -18,7 +18,8 @@ import torch
 import torch.nn as nn
 import yaml
 
-from alp.config import save_config, to_dict
+from alp.config import save_config, typed
+from alp.config_schema import SSL
 from alp.errors import UserError
 from alp.fileio import atomic_torch_save, atomic_write_text
 from alp.models.backbone import build_backbone
@@ -31,53 +32,53 @@ from alp.ssl.objectives import CPC, SimCLR
 OBJECTIVES = ("simclr", "cpc")
 
 
-def is_contrastive_config(cfg: dict) -> bool:
+def is_contrastive_config(cfg) -> bool:
     return "ssl" in cfg and "data" in cfg
 
 
-def build_objective(cfg: dict) -> nn.Module:
+def build_objective(cfg: SSL) -> nn.Module:
     """The backbone with the objective's heads (``.backbone`` is what repr.pt exports)."""
-    b, s = cfg["model"]["backbone"], cfg["ssl"]
-    backbone = build_backbone(b["arch"], b["width"], b["norm"], b["input_pool"])
+    b, s = cfg.model.backbone, cfg.ssl
+    backbone = build_backbone(b.arch, b.width, b.norm, b.input_pool)
     # objective, init and init_file were checked at load (alp.config_schema.SSLObjective)
-    if s["init"] == "imagenet":
+    if s.init == "imagenet":
         from alp.downstream.weights import imagenet_state_dict
         from alp.models.load import load_body_state_dict
-        load_body_state_dict(backbone.body, imagenet_state_dict(b["arch"], b["width"], s["init_file"]),
-                             "ssl.init_file")
-    if s["objective"] == "simclr":
-        return SimCLR(backbone, s["proj_hidden"], s["proj_dim"], s["temperature"])
-    return CPC(backbone, s["proj_hidden"], s["proj_dim"], s["pred_hidden"], s["max_offset"], s["temperature"],
-               s["normalize"], s["negatives"])
+        load_body_state_dict(backbone.body, imagenet_state_dict(b.arch, b.width, s.init_file), "ssl.init_file")
+    if s.objective == "simclr":
+        return SimCLR(backbone, s.proj_hidden, s.proj_dim, s.temperature)
+    return CPC(backbone, s.proj_hidden, s.proj_dim, s.pred_hidden, s.max_offset, s.temperature, s.normalize,
+               s.negatives)
 
 
 class ContrastiveTrainer:
     """One contrastive run into ``run_dir`` (single process)."""
 
-    def __init__(self, cfg: dict, run_dir: str | os.PathLike, resume: bool = False, max_steps: int | None = None,
-                 log: bool = True):
+    def __init__(self, cfg: SSL | dict, run_dir: str | os.PathLike, resume: bool = False,
+                 max_steps: int | None = None, log: bool = True):
+        cfg = typed(cfg)  # from alp.config.load_config: every value of its type and range
         self.cfg, self.run_dir = cfg, Path(run_dir)
         ckpt = self.run_dir / CHECKPOINT
         if resume and not ckpt.exists():
             raise UserError(f"--resume: no checkpoint at {ckpt}")
         if not resume and ckpt.exists():
             raise UserError(f"run dir {self.run_dir} already holds a run; pass --resume or pick another --out")
-        dev = cfg["device"]  # cfg: from alp.config.load_config, so every value is of its type and range
+        dev = cfg.device
         use_cuda = torch.cuda.is_available() if dev == "auto" else dev.startswith("cuda")
         self.device = torch.device("cuda" if use_cuda else "cpu")
-        torch.set_num_threads(cfg["torch_threads"])
-        o = cfg["optim"]
-        self.batch_size, self.num_steps = o["batch_size"], o["steps"]
-        d = cfg["data"]
-        self.data = RecordedFrames(d["frames"], d["holdout"], d["max_frames"], cfg["seed"])
+        torch.set_num_threads(cfg.torch_threads)
+        o = cfg.optim
+        self.batch_size, self.num_steps = o.batch_size, o.steps
+        d = cfg.data
+        self.data = RecordedFrames(d.frames, d.holdout, d.max_frames, cfg.seed)
         self._check_backbone_matches_run()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         save_config(cfg, self.run_dir / "config.yaml")
-        seed = cfg["seed"]
+        seed = cfg.seed
         random.seed(seed)
         torch.manual_seed(seed)
         self.model = build_objective(cfg).to(self.device)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=o["lr"])
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=o.lr)
         self.rng = np.random.default_rng(seed)
         self.aug = torch.Generator().manual_seed(seed + 1)  # training views (CPU: augment draws on the CPU)
         self.step = 0
@@ -90,14 +91,14 @@ class ContrastiveTrainer:
         if log:
             from torch.utils.tensorboard import SummaryWriter
             self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.step + 1 if resume else None)
-        self.progress = log and cfg["log"]["progress"]
+        self.progress = log and cfg.log.progress
 
     def _check_backbone_matches_run(self) -> None:
         """repr.pt must fit the same downstream models as the recording run's: warn on a mismatch."""
-        saved = frames_dir(self.cfg["data"]["frames"]).parent / "config.yaml"
+        saved = frames_dir(self.cfg.data.frames).parent / "config.yaml"
         if saved.exists():
             theirs = (yaml.safe_load(saved.read_text()).get("model") or {}).get("backbone")
-            ours = to_dict(self.cfg["model"]["backbone"])
+            ours = self.cfg.model.backbone.to_dict()
             if theirs and any(theirs.get(k) != ours[k] for k in ("arch", "width", "norm")):
                 print(f"note: the recording run's backbone is {theirs}, this run's {ours}")
 
@@ -120,18 +121,18 @@ class ContrastiveTrainer:
     @torch.no_grad()
     def evaluate(self, split: str = "heldout") -> dict[str, float]:
         """Mean loss, accuracy and chance over fixed batches of ``split`` (the same every call)."""
-        e = self.cfg["eval"]
-        rng = np.random.default_rng(self.cfg["seed"] + 17)
-        gen = torch.Generator().manual_seed(self.cfg["seed"] + 18)
+        e = self.cfg.eval
+        rng = np.random.default_rng(self.cfg.seed + 17)
+        gen = torch.Generator().manual_seed(self.cfg.seed + 18)
         pool = self.data.split(split)
         self.model.eval()
         sums: dict[str, float] = {}
-        for _ in range(e["batches"]):
-            out = self.model.loss(self._batch(self.model.sample(self.data, pool, e["batch_size"], rng)), gen)
+        for _ in range(e.batches):
+            out = self.model.loss(self._batch(self.model.sample(self.data, pool, e.batch_size, rng)), gen)
             for k, v in out.items():
                 sums[k] = sums.get(k, 0.0) + float(v)
         self.model.train()
-        return {k: v / e["batches"] for k, v in sums.items()}
+        return {k: v / e.batches for k, v in sums.items()}
 
     def _eval_and_log(self) -> dict:
         r = {"step": self.step, **{f"heldout/{k}": v for k, v in self.evaluate().items()}}
@@ -148,9 +149,9 @@ class ContrastiveTrainer:
         bar = None
         if self.progress:
             from tqdm import tqdm
-            bar = tqdm(total=self.num_steps, initial=self.step, desc=f"pretrain {self.cfg.get('name')}",
+            bar = tqdm(total=self.num_steps, initial=self.step, desc=f"pretrain {self.cfg.name}",
                        unit="step", dynamic_ncols=True)
-        every, ck = self.cfg["eval"]["every"], self.cfg["log"]["checkpoint_every"]
+        every, ck = self.cfg.eval.every, self.cfg.log.checkpoint_every
         with GracefulStop("step") as stop:
             try:
                 if not self.evals:
@@ -158,7 +159,7 @@ class ContrastiveTrainer:
                 while self.step < stop_at:
                     m = self.train_step()
                     self.history.append(m)
-                    if self.tb is not None and self.step % self.cfg["log"]["interval"] == 0:
+                    if self.tb is not None and self.step % self.cfg.log.interval == 0:
                         for k, v in m.items():
                             if k != "step":
                                 self.tb.add_scalar(k, v, self.step)
@@ -188,7 +189,7 @@ class ContrastiveTrainer:
         from alp.provenance import code_version
 
         first, last = self.evals[0], self.evals[-1]
-        summary = {"method": self.cfg.get("name"), "scale": self.cfg.get("scale"), "steps": self.step,
+        summary = {"method": self.cfg.name, "scale": self.cfg.scale, "steps": self.step,
                    "frames": {"train": len(self.data.train), "heldout": len(self.data.heldout),
                               "episodes": self.data.num_episodes},
                    "heldout_start": first, "heldout_final": last, "evaluations": self.evals}
@@ -203,7 +204,7 @@ class ContrastiveTrainer:
             self.tb.close()
 
     def save_checkpoint(self) -> None:
-        atomic_torch_save({"step": self.step, "config": to_dict(self.cfg), "model": self.model.state_dict(),
+        atomic_torch_save({"step": self.step, "config": self.cfg.to_dict(), "model": self.model.state_dict(),
                            "optimizer": self.optimizer.state_dict(), "evals": self.evals,
                            "rng": {"numpy_gen": self.rng.bit_generator.state, "aug": self.aug.get_state(),
                                    "torch": torch.get_rng_state(), "python": random.getstate()}},
@@ -223,7 +224,7 @@ class ContrastiveTrainer:
         random.setstate(r["python"])
 
 
-def train_contrastive(cfg: dict, run_dir, resume: bool = False, max_steps: int | None = None,
+def train_contrastive(cfg: SSL | dict, run_dir, resume: bool = False, max_steps: int | None = None,
                       log: bool = True) -> tuple[int, ContrastiveTrainer]:
     trainer = ContrastiveTrainer(cfg, run_dir, resume=resume, max_steps=max_steps, log=log)
     try:
