@@ -313,7 +313,9 @@ def test_maskrcnn_overfits_real_frames(real_frames, tmp_path):
         before = evaluate_detection(model0, ds, CPU)
     with pytest.warns(UserWarning, match="no instances of"):  # 8 frames never hold all eight classes
         finetune("detect", cfg, tmp_path / "run", dataset=ds, progress=False)
-    task, model, _, _ = load_trained(tmp_path / "run")
+    task, model, saved, _ = load_trained(tmp_path / "run")
+    stored = torch.load(tmp_path / "run" / "model.pt", weights_only=False)["config"]
+    assert type(stored) is dict and stored == cfg.to_dict() == saved  # plain data; loaded back typed, equal
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         after = evaluate_detection(model, ds, CPU)

@@ -28,6 +28,8 @@ def test_resume_reproduces_the_losses_of_an_uninterrupted_run(tmp_path, groups):
     _, full = pretrain(_cfg("rnd_alp", *over), tmp_path / "full", max_updates=4, log=False)
     code, first = pretrain(_cfg("rnd_alp", *over), tmp_path / "split", max_updates=2, log=False)
     assert code == 0 and (tmp_path / "split" / "checkpoint.pt").exists()
+    saved = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=False)["config"]
+    assert type(saved) is dict and saved == first.cfg.to_dict()  # plain data: the typed config's dump
     _, second = pretrain(_cfg("rnd_alp", *over), tmp_path / "split", resume=True, max_updates=2, log=False)
     assert second.update == 4
     for a, b in zip(full.history[2:], second.history):
