@@ -52,13 +52,20 @@ POINTS: dict[str, tuple[str, list[str]]] = {
                                "model.max_size=320", "model.anchor_sizes=[16,32,64,128,256]"]),
     # bf16 autocast of the training step (1.32x CPU time per step measured side by side, 1 thread)
     "d-s4000-bf16": ("detect", ["train.max_steps=4000", "train.val_every=1000", "train.bf16=true"]),
+    # the number of labelled images: a fixed subset of the training set (SUBSETS), the same steps
+    "d-s4000-n1000": ("detect", ["train.max_steps=4000", "train.val_every=1000"]),
+    "d-s4000-n2000": ("detect", ["train.max_steps=4000", "train.val_every=1000"]),
     "depth-s1500": ("depth", ["train.max_steps=1500"]),
     "depth-s6000": ("depth", ["train.max_steps=6000", "train.val_every=1000"]),
     "depth-s6000-silog": ("depth", ["train.max_steps=6000", "train.val_every=1000", "train.loss=silog"]),
 }
+# point -> images of the training set it fine-tunes on (every k-th image: the set is ordered by
+# scene, 160 per scene, so each scene keeps the same share); the others use all of it
+SUBSETS = {"d-s4000-n1000": 1000, "d-s4000-n2000": 2000}
 ORDER = ["d-s2000", "d-s4000-lean", "depth-s1500", "d-s8000", "d-s4000", "depth-s6000", "d-s4000-w0.25",
          "d-s4000-anchors4", "d-s8000-lean", "d-s4000-lr0.04", "d-s800", "d-s4000-gn", "d-s2000-b8",
-         "depth-s6000-silog", "d-s16000", "d-s4000-up2", "d-s4000-bf16"]
+         "depth-s6000-silog", "d-s16000", "d-s4000-up2", "d-s4000-bf16", "d-s4000-n1000",
+         "d-s4000-n2000"]
 assert sorted(ORDER) == sorted(POINTS)
 
 
@@ -98,6 +105,38 @@ def run_child(cmd: list[str], log: Path, progress: Path | None = None) -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def subset_dataset(data: str, n: int) -> str:
+    """``DATA.nN``: every k-th image of the dataset ``data`` (k = its size // n), as a dataset
+    dir of its own (annotations filtered, images linked, not copied). Made once."""
+    src, dst = Path(data), Path(f"{data}.n{n}")
+    if (dst / "status.json").exists():
+        return str(dst)
+    ann = json.loads((src / "annotations.json").read_text())
+    step = len(ann["images"]) // n
+    keep = {im["id"] for im in ann["images"][::step][:n]}
+    tmp = Path(f"{dst}.tmp")
+    if tmp.exists():
+        import shutil
+        shutil.rmtree(tmp)
+    for sub in ("rgb", "depth"):
+        (tmp / sub).mkdir(parents=True)
+    out = {**ann, "images": [im for im in ann["images"] if im["id"] in keep],
+           "annotations": [a for a in ann["annotations"] if a["image_id"] in keep]}
+    for im in out["images"]:
+        for key in ("file_name", "depth_file"):
+            if im.get(key):
+                (tmp / im[key]).symlink_to((src / im[key]).resolve())
+    meta = [m for m in json.loads((src / "metadata.json").read_text()) if m["image_id"] in keep]
+    (tmp / "annotations.json").write_text(json.dumps(out))
+    (tmp / "metadata.json").write_text(json.dumps(meta, indent=1))
+    (tmp / "config.yaml").write_text((src / "config.yaml").read_text())
+    status = json.loads((src / "status.json").read_text())
+    (tmp / "status.json").write_text(json.dumps({**status, "images": len(keep), "expected_images": len(keep),
+                                                 "subset_of": str(src), "every": step}))
+    tmp.rename(dst)
+    return str(dst)
+
+
 def val_curve(run_dir: Path) -> list[dict]:
     """The fine-tune's validation history from its TensorBoard events: [{step, metric: value}]."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -128,12 +167,13 @@ def run_point(name: str, a) -> dict:
         part.write_text(json.dumps(done))
         running.unlink()
     overrides = [*BASE, *over, *a.set]
+    data = subset_dataset(a.data, SUBSETS[name]) if name in SUBSETS else a.data
     t0 = time.time()
     if not (out / "model.pt").exists() or not (out / "train_done").exists():
         if (out / "checkpoints" / "last.pt").exists():  # interrupted: --resume keeps the run's config
             cmd = alp("finetune", task, "--out", str(out), "--resume", "--no-progress")
         else:
-            cmd = alp("finetune", task, "--data", a.data, "--init", "scratch", "--scale", "cpu", "--out", str(out),
+            cmd = alp("finetune", task, "--data", data, "--init", "scratch", "--scale", "cpu", "--out", str(out),
                       "--no-progress", *overrides)
         done["attempts"] += 1
         part.write_text(json.dumps(done))
@@ -148,7 +188,7 @@ def run_point(name: str, a) -> dict:
                                       "--threads", "1", "--no-progress"), log)
         evals[split] = json.loads(js.read_text())["metrics"]
     model_cfg = json.loads(json.dumps(__import__("yaml").safe_load((out / "config.yaml").read_text())))
-    rec = {"name": name, "task": task, "overrides": overrides, "data": a.data,
+    rec = {"name": name, "task": task, "overrides": overrides, "data": data,
            "eval_data": {"train": a.eval_train, "test": a.eval_test},
            "finetune_cpu_s": round(done["finetune_cpu_s"], 1), "eval_cpu_s": round(eval_cpu, 1),
            "attempts": done["attempts"], "steps": model_cfg["train"]["max_steps"],
