@@ -422,9 +422,9 @@ def timing_section(res: Results) -> list[str]:
 
 
 # What each scale's numbers are for, as the report's first lines and ``alp reproduce``'s last ones.
-# ANSWER_SCALE names the scale whose committed report answers the paper's question; None while
-# docs/calibration.md is still choosing it (issue 28).
-ANSWER_SCALE: str | None = None
+# ANSWER_SCALE names the scale sized to answer the paper's question (docs/calibration.md chose its
+# recipe, issue 28); None would mean that no scale is yet.
+ANSWER_SCALE: str | None = "cpu-long"
 REFERENCE_REPORT = "docs/results-cpu/report.md"  # the committed 3-seed grid until then
 
 
@@ -435,8 +435,9 @@ def scale_note(scale: str) -> str:
                  f"recipe. The committed 3-seed cpu grid, `{REFERENCE_REPORT}` in the source tree, is the reference "
                  "so far; its detectors sit at 2-4 AP50, too low to tell the representations apart.")
     else:
-        where = (f"The numbers that answer the paper's question are the {ANSWER_SCALE} scale's committed report, "
-                 f"`docs/results-{ANSWER_SCALE}/report.md` in the source tree.")
+        where = (f"The scale sized to answer the paper's question on 2 CPU cores is {ANSWER_SCALE} "
+                 f"(`docs/results-{ANSWER_SCALE}.md`); its committed report, `docs/results-{ANSWER_SCALE}/report.md` "
+                 "in the source tree, fills in as its seeds finish.")
     if scale == "smoke":
         return ("**The smoke scale is a pipeline check, not a result.** Every node ran (evaluation sets, 512-frame "
                 "pretraining runs, 30-step fine-tunes of tiny models, evaluations), so the code path works end to "
