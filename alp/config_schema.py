@@ -327,13 +327,15 @@ class PPO(Section):
     max_grad_norm: Float(gt=0)
     clip_value_loss: Bool
     normalize_rewards: Choice("rewards", "returns", "centered", False)
-    # Advantages standardised per minibatch, as most PPO implementations do; unset: not (DD-PPO,
-    # the original CRL). Optional so that no config's grid cache key moves (issue 11, session 9).
-    normalize_advantages: Optional[Bool] = None
+    # Advantages standardised per minibatch, as most PPO implementations do; false: not (DD-PPO,
+    # the original CRL). This default, and those marked "= _pretrain.yaml's" below, equal the
+    # value the YAML base sets (every shipped config resolves it); they exist only so that a
+    # run's config.yaml or checkpoint saved before issue 31 wrote the key out still loads and
+    # resumes, with the meaning it ran under.
+    normalize_advantages: Bool = False  # = _pretrain.yaml's
     # Overlapped rollouts (alp.rl.overlap): the envs collect the next rollout while the update runs,
-    # acted by the weights from before it (a policy lag of one update). Unset: off, as the paper ran;
-    # optional so that no config's grid cache key moves.
-    overlap: Optional[Bool] = None
+    # acted by the weights from before it (a policy lag of one update). false: off, as the paper ran.
+    overlap: Bool = False  # = _pretrain.yaml's
 
 
 class IDM(Section):
@@ -390,16 +392,18 @@ class Reward(Section):
     crl_hidden: Count
     crl_out: Count
     temperature: Float(gt=0)
-    momentum: Float(ge=0, lt=1, null=True) = None  # encoder=momentum only; unset: alp.rl.rewards.MOMENTUM
-    # Optional (not in _pretrain.yaml) so that the configs without it keep their grid cache keys;
-    # a child config adds it (crl_original.yaml).
+    # encoder=momentum only (contrastive ALP): the copy's EMA rate. Optional, not a default in
+    # _pretrain.yaml, because no other encoder reads it; unset: alp.rl.rewards.MOMENTUM.
+    momentum: Float(ge=0, lt=1, null=True) = None
+    # CRL's augmentation, a whole section that a child config adds (crl.yaml, crl_alp.yaml); unset: the
+    # Views defaults. Optional because an rnd or none reward has no views to set.
     views: Optional[Views] = None
     # crl with a shared backbone: whether the InfoNCE's augmented views update that backbone's
-    # BatchNorm running statistics (unset: update, as before; optional for the cache keys too).
-    view_stats: Optional[Choice("update", "frozen")] = None
-    # crl: the reward is the mean over this many pairs of views (unset: 1, the original's one
-    # pair; optional for the cache keys). encoder=momentum keeps one pair.
-    draws: Optional[Count] = None
+    # BatchNorm running statistics (update, as before | frozen). Ignored by other encoders.
+    view_stats: Choice("update", "frozen") = "update"  # = _pretrain.yaml's (see PPO.normalize_advantages)
+    # crl: the reward is the mean over this many pairs of views (1: the original's one pair);
+    # encoder=momentum keeps one pair.
+    draws: Count = 1  # = _pretrain.yaml's (see PPO.normalize_advantages)
 
     @model_validator(mode="after")
     def _shared_is_crl_only(self):
@@ -407,7 +411,7 @@ class Reward(Section):
             # the RND error on a trained backbone can be driven to 0 by making its features constant
             raise _rule("reward.encoder=shared is for crl (RND's loss would collapse a shared backbone); "
                         "valid for rnd: policy, own, momentum")
-        if (self.draws or 1) > 1 and (self.type != "crl" or self.encoder == "momentum"):
+        if self.draws > 1 and (self.type != "crl" or self.encoder == "momentum"):
             raise _rule(f"reward.draws={self.draws} with reward.type={self.type}, encoder={self.encoder}; "
                         "valid: draws > 1 only for a crl reward on an own, policy or shared encoder")
         return self
@@ -444,8 +448,8 @@ class Explorer(Section):
 
 class Speed(Section):
     # bf16 autocast of the update's backbone and IDM passes where the CPU has AMX or avx512_bf16
-    # (alp.models.precision; fp32 elsewhere, with a note). Unset: fp32; optional for the cache keys.
-    bf16: Optional[Bool] = None
+    # (alp.models.precision; fp32 elsewhere, with a note). false: fp32.
+    bf16: Bool = False  # = _pretrain.yaml's (see PPO.normalize_advantages)
 
     @model_validator(mode="before")
     @classmethod
@@ -661,9 +665,10 @@ class DetectModel(Section):
     box_detections_per_img: Count
     box_score_thresh: Share
     # How RoIAlign's gradient is computed on the CPU (alp.downstream.roi_align): the same pooled
-    # values either way, the gradient equal up to float rounding. Unset: matmul. Optional, so
-    # that no fine-tune's grid cache key moves; torchvision restores the old path (benchmarks).
-    roi_backward: Optional[Choice("matmul", "torchvision")] = None
+    # values either way, the gradient equal up to float rounding; torchvision restores the old
+    # path (benchmarks). The default equals detect.yaml's, for a model.pt or config.yaml saved
+    # before the key was written out (issue 31; see PPO.normalize_advantages).
+    roi_backward: Choice("matmul", "torchvision") = "matmul"
     # RPN proposals kept at test time (detect.yaml); null: torchvision's 1000 / 1000.
     rpn_pre_nms_top_n_test: Optional[Count] = None
     rpn_post_nms_top_n_test: Optional[Count] = None
@@ -733,8 +738,9 @@ class DepthModel(Section):
     vit_decoder_layers: Count
     init_depth: Float(gt=0)
     # ResNet depth models run channels-last (alp.downstream.depth.ResNetDepth); false: the default
-    # layout. Unset means true; optional, so that no depth fine-tune's grid cache key moves.
-    channels_last: Optional[Bool] = None
+    # layout. The default equals depth.yaml's, for a model.pt or config.yaml saved before the key
+    # was written out (issue 31; see PPO.normalize_advantages).
+    channels_last: Bool = True
 
 
 class DepthTrain(TrainCommon):

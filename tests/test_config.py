@@ -70,8 +70,9 @@ def test_bad_scales_block_and_inheritance_cycle_are_one_line_errors(tmp_path):
     with pytest.raises(ConfigError, match="scales.smoke.sed"):
         load_config(_child(tmp_path, "base: _pretrain\nscales: {smoke: {sed: 1}}\n"), "smoke")
     # a key the schema knows as optional (unset in the shipped config) may be set by a scale block
-    cfg = load_config(_child(tmp_path, "base: _pretrain\nscales: {smoke: {speed: {bf16: true}}}\n"), "smoke")
-    assert cfg["speed"] == {"bf16": True}
+    cfg = load_config(_child(tmp_path, "base: _pretrain\nscales: {smoke: {log: {snapshot_frames: [256]}}}\n"),
+                      "smoke")
+    assert cfg["log"]["snapshot_frames"] == [256] and "snapshot_frames" not in load_config("_pretrain", "smoke").log
     with pytest.raises(ConfigError, match="scales.smoke.speed.bf61"):
         load_config(_child(tmp_path, "base: _pretrain\nscales: {smoke: {speed: {bf61: true}}}\n"), "smoke")
     _child(tmp_path, "base: b.yaml\n", "a")
@@ -143,6 +144,8 @@ def test_sections_are_read_by_attribute_and_optional_keys_stay_unset():
     assert load_config("rnd_alp", "paper").env.size == (256, 192)
     assert load_config("ppo_sf", "cpu").env.obs_wh == (128, 72)
     # an optional key the config leaves unset: None by attribute, absent from the mapping and the dump
-    assert cfg.ppo.overlap is None and "overlap" not in cfg.ppo and "overlap" not in cfg.to_dict()["ppo"]
+    assert cfg.reward.momentum is None and "momentum" not in cfg.reward and "momentum" not in cfg.to_dict()["reward"]
+    # a default the YAML base sets (issue 31): in the mapping and the dump, as any key
+    assert cfg.ppo.overlap is False and cfg.ppo["overlap"] is False and cfg.to_dict()["ppo"]["overlap"] is False
     assert cfg.get("explorer") is None and "contrastive" not in cfg
     assert "size" not in cfg.env.to_dict()  # the parsed size is not a key: config.yaml keeps "160x120"

@@ -2,6 +2,7 @@
 import pytest
 
 from alp.config import ConfigError, check_config, load_config
+from alp.errors import UserError
 
 
 def _error(name: str, *overrides: str, scale: str = "smoke") -> str:
@@ -101,6 +102,48 @@ def test_a_saved_config_with_the_removed_legacy_update_still_loads():
     assert check_config(saved) == cfg
     msg = str(pytest.raises(ConfigError, check_config, {**cfg, "speed": {"legacy_update": True}}).value)
     assert msg.startswith("speed.legacy_update=true: ") and "valid: false or unset" in msg and "\n" not in msg
+
+
+# The keys issue 31 wrote out into the YAML bases, with their values; before, they were unset
+# and their meaning lived in code.
+EXPLICIT_DEFAULTS = {
+    "rnd_alp": [("ppo", "normalize_advantages", False), ("ppo", "overlap", False),
+                ("reward", "view_stats", "update"), ("reward", "draws", 1), ("speed", "bf16", False)],
+    "detect": [("model", "roi_backward", "matmul")],
+    "depth": [("model", "channels_last", True)],
+}
+
+
+@pytest.mark.parametrize("name", EXPLICIT_DEFAULTS)
+def test_a_saved_config_without_the_explicit_defaults_loads_with_them(name, tmp_path):
+    """A run's config.yaml (or checkpoint) saved before issue 31 lacks those keys: it loads with
+    the values the shipped config now sets, keeps its own dump (a fine-tune's --resume compares
+    it), and a pretraining --resume finds no change from the shipped config."""
+    import torch
+    import yaml
+
+    cfg = load_config(name, "smoke")
+    old = cfg.to_dict()
+    for section, key, value in EXPLICIT_DEFAULTS[name]:
+        assert old[section][key] == value  # written out by the YAML base
+        del old[section][key]
+    path = tmp_path / "config.yaml"
+    path.write_text(yaml.safe_dump(old, sort_keys=False))
+    saved = load_config(str(path))  # as alp reads a run's saved config.yaml
+    for section, key, value in EXPLICIT_DEFAULTS[name]:
+        assert getattr(getattr(saved, section), key) == value and key not in saved[section]
+    assert saved.to_dict() == old and saved.model_dump() == cfg.model_dump()
+    if name == "rnd_alp":
+        from alp.rl.checks import check_start
+
+        old["speed"]["legacy_update"] = False  # as every run's config.yaml held until issue 31
+        ckpt = tmp_path / "run" / "checkpoint.pt"
+        ckpt.parent.mkdir()
+        torch.save({"config": old}, ckpt)
+        assert check_start(cfg, ckpt.parent, True, ckpt, "cpu")["config"] == old  # no change: resumes
+        msg = str(pytest.raises(UserError, check_start, load_config(name, "smoke", ["ppo.overlap=true"]),
+                                ckpt.parent, True, ckpt, "cpu").value)
+        assert "ppo.overlap: False -> True" in msg and "\n" not in msg
 
 
 def test_check_config_checks_a_config_resolved_elsewhere():

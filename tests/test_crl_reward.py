@@ -181,14 +181,14 @@ def test_crl_original_config_reaches_the_reward_and_bad_views_are_one_line_error
 def test_frozen_view_stats_keep_the_shared_backbones_running_statistics(encoder, tmp_path):
     """reward.view_stats=frozen: the InfoNCE's augmented views still train the shared backbone
     (its weights get gradients, BatchNorm normalises with the views' batch statistics), but the
-    running statistics the policy acts with stay exactly as they were; unset, they move."""
+    running statistics the policy acts with stay exactly as they were; with update (the default), they move."""
     from alp.models.backbone import build_backbone
 
     def run(view_stats):
         torch.manual_seed(0)
         cfg = load_config("crl_alp", "smoke")["reward"].to_dict() | {"encoder": encoder}  # a section built in code
-        if view_stats:
-            cfg["view_stats"] = view_stats
+        assert cfg["view_stats"] == "update"  # _pretrain.yaml's default
+        cfg["view_stats"] = view_stats
         backbone = build_backbone("resnet18", 0.125, "bn", True)
         reward = build_reward_model(cfg, backbone.features_dim, None, backbone, torch.Generator().manual_seed(0))
         stats = {k: v.clone() for k, v in backbone.state_dict().items() if "running" in k}
@@ -201,7 +201,7 @@ def test_frozen_view_stats_keep_the_shared_backbones_running_statistics(encoder,
 
     frozen, loss_frozen = run("frozen")
     assert frozen == []
-    moved, loss_update = run(None)
+    moved, loss_update = run("update")
     assert len(moved) > 10  # every BatchNorm layer's mean and var
     assert loss_frozen == pytest.approx(loss_update, rel=1e-6)  # the same loss: only the bookkeeping differs
     bad = tmp_path / "bad.yaml"
@@ -212,10 +212,11 @@ def test_frozen_view_stats_keep_the_shared_backbones_running_statistics(encoder,
 
 def test_reward_draws_average_independent_pairs_and_leave_the_default_alone():
     """reward.draws=n: the reward is the mean of n pairs of views, drawn one after another from
-    the run's generator (so n single-pair calls on the same generator give the same mean). Unset,
-    the resolved configs have no such key, so the grid's cache keys do not move."""
+    the run's generator (so n single-pair calls on the same generator give the same mean). The
+    default, in every resolved config, is the original's one pair."""
     cfg = load_config("crl", "smoke", ["reward.draws=3"])["reward"]
-    assert cfg["draws"] == 3 and "draws" not in load_config("crl", "cpu")["reward"]
+    assert cfg["draws"] == 3 and load_config("crl", "cpu")["reward"]["draws"] == 1
+    assert load_config("rnd_alp", "smoke").reward.draws == 1  # the default is no crl-only setting
     from alp.models.backbone import build_backbone
 
     torch.manual_seed(0)

@@ -115,6 +115,20 @@ def test_result_version_not_source_decides_the_keys(tmp_path, monkeypatch):
     assert all(len(v.spec["source"]) == 16 for v in p.nodes.values())
 
 
+def test_key_version_is_in_every_node_key(tmp_path, monkeypatch):
+    """KEY_VERSION (2 since issue 31: the configs carry their defaults explicitly) is hashed into
+    every node's key, of every kind: bumping it leaves no cached node of before served."""
+    from alp.reproduce import keys
+
+    p = Planner("smoke", 1, tmp_path).plan(["T3", "P"])
+    assert keys.KEY_VERSION == 2 and {v.kind for v in p.nodes.values()} >= \
+        {"eval", "pretrain", "policy", "finetune", "evaluate", "probe"}
+    monkeypatch.setattr(keys, "KEY_VERSION", keys.KEY_VERSION + 1)
+    q = Planner("smoke", 1, tmp_path).plan(["T3", "P"])
+    assert q.nodes.keys() == p.nodes.keys()
+    assert [n for n in p.nodes if p.nodes[n].key == q.nodes[n].key] == []
+
+
 def test_bad_overrides_and_weights_are_one_line_errors(tmp_path):
     with pytest.raises(UserError, match="unknown target 'detcet'"):
         parse_overrides(["detcet.train.lr=1"])

@@ -108,8 +108,7 @@ def bench_one(name: str, scale: str, updates: int, overrides=()) -> dict:
            "steps_per_s": round(steps / total, 1)}
     for p in (*PARTS, "wait"):
         row[f"share_{p}"] = round(sum(m.get(f"perf/seconds_{p}", 0.0) for m in timed) / total, 3)
-    # ppo.overlap is Optional in the schema (its cache keys): unset (None) is off
-    row["overlap"] = cfg.ppo.overlap is True and tr.learner is not None  # optional key: unset is off
+    row["overlap"] = cfg.ppo.overlap and tr.learner is not None
     # the main thread's timeline: everything, or with overlap only its own parts (the update runs beside it)
     main_thread = ("env", "act", "collect", "wait") if row["overlap"] else PARTS
     row["share_other"] = round(1 - sum(row[f"share_{p}"] for p in main_thread), 3)

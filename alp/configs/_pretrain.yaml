@@ -35,9 +35,10 @@ ppo:
   max_grad_norm: 0.5
   clip_value_loss: true
   normalize_rewards: rewards  # divide by the running std of: rewards (past rewards, as the paper) | returns (discounted, RND) | centered (rollout mean subtracted first; crl*) | false
-  # overlap: true       # optional (unset: false, as the paper ran): the envs collect the next rollout while the
-                        # update runs in a background thread, acted by the weights from before that update (a
-                        # policy lag of one update; alp/rl/overlap.py, docs/benchmarks.md)
+  normalize_advantages: false  # true: standardise advantages per minibatch (most PPO code); false: not (DD-PPO, CRL)
+  overlap: false        # true: the envs collect the next rollout while the update runs in a background thread,
+                        # acted by the weights from before that update (a policy lag of one update;
+                        # alp/rl/overlap.py, docs/benchmarks.md); false: in turn, as the paper ran
 idm:
   enabled: false
   k: 8                  # actions predicted from k+1 frames
@@ -59,9 +60,15 @@ reward:
   crl_hidden: 128
   crl_out: 128
   temperature: 0.07
-speed: {}
-  # bf16: true          # optional (unset: false): bf16 autocast of the update's backbone and IDM passes, on CPUs
-                        # with AMX or avx512_bf16 (fp32 elsewhere, with a note; alp/models/precision.py)
+  view_stats: update    # crl, encoder=shared: the augmented views update the backbone's BatchNorm running
+                        # statistics (update) or leave them alone (frozen)
+  draws: 1              # crl: the reward is the mean over this many pairs of views (1: the original's one pair;
+                        # more only for own, policy or shared encoders)
+  # momentum: 0.95      # encoder=momentum only (unset: alp.rl.rewards.MOMENTUM); no other encoder reads it
+  # views: {...}        # crl's augmentation (unset: alp.config_schema.Views' defaults; crl.yaml and crl_alp.yaml set it)
+speed:
+  bf16: false           # true: bf16 autocast of the update's backbone and IDM passes, on CPUs with AMX or
+                        # avx512_bf16 (fp32 elsewhere, with a note; alp/models/precision.py)
 collect:
   enabled: true
   images_per_scene: 10000  # paper: 10,000 labelled images per train scene... sampled 100 times

@@ -20,6 +20,7 @@ model:
   vit_decoder_heads: 8
   vit_decoder_layers: 6
   init_depth: 3.0      # initial output (metres) before the training mean is measured
+  channels_last: true  # ResNet: run the model channels-last (faster on CPUs); false: the default layout
 train:
   loss: l1             # l1 | l2 | silog (scale-aware log loss)
   batch_size: 32

@@ -24,6 +24,8 @@ model:
   box_batch_size_per_image: 512
   box_detections_per_img: 100
   box_score_thresh: 0.05
+  roi_backward: matmul # RoIAlign's CPU gradient: matmul (alp/downstream/roi_align.py, 1.7-5x faster, equal up to
+                       # float rounding) | torchvision (its own backward)
   # RPN proposals kept at test time, per FPN level before NMS and per image after it; null:
   # torchvision's 1000 / 1000. The small scales set 300 (Faster R-CNN's test setting): their
   # 120x160 images have ~6,400 anchors and ~1.6 objects, and 1000 proposals made evaluation

@@ -122,9 +122,8 @@ def depth_model_from_config(cfg: Depth | dict, load_init: bool = True, init_dept
                          init_depth)
     else:
         try:
-            # model.channels_last is optional (the cache keys): unset is true
             model = ResNetDepth(m.arch, m.width, m.norm, m.input_pool, m.decoder_channels, init_depth,
-                                m.channels_last is not False)
+                                m.channels_last)
         except ValueError as e:
             raise UserError(str(e)) from None
     if load_init:

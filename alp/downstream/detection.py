@@ -55,12 +55,12 @@ def freeze_batchnorm(module: nn.Module) -> nn.Module:
 def build_maskrcnn(arch: str = "resnet50", width: float = 1.0, norm: str = "bn", *, num_classes: int = NUM_CLASSES + 1,
                    fpn_channels: int = 256, box_head_dim: int = 1024, mask_head_channels: int = 256,
                    anchor_sizes=(16, 32, 64, 128, 256), aspect_ratios=(0.5, 1.0, 2.0), min_size: int = 256,
-                   max_size: int = 341, roi_backward: str | None = None, **kwargs) -> MaskRCNN:
+                   max_size: int = 341, roi_backward: str = "matmul", **kwargs) -> MaskRCNN:
     """Mask R-CNN + FPN over an (optionally thin) ResNet body; ``kwargs`` go to torchvision's MaskRCNN.
 
     Inputs are RGB in [0, 1]; the model's transform normalises with the ImageNet mean/std
     (as :class:`alp.models.backbone.Backbone`) and resizes to ``min_size``/``max_size``.
-    ``anchor_sizes`` has one size per FPN level (P2..P6). ``roi_backward`` (None = ``"matmul"``):
+    ``anchor_sizes`` has one size per FPN level (P2..P6). ``roi_backward``:
     ``"matmul"`` pools with torchvision's RoIAlign but takes its CPU gradient from
     :mod:`alp.downstream.roi_align` (1.7-5x faster, equal up to float rounding); ``"torchvision"``
     keeps torchvision's own backward.
@@ -96,7 +96,9 @@ def maskrcnn_from_config(cfg: Detect | dict, load_init: bool = True) -> MaskRCNN
     """Build from a ``detect`` config (typed; a dict, e.g. a model file's, is checked into one);
     with ``load_init`` load ``cfg.init`` into the body."""
     cfg = typed(cfg)
-    m = {k: v for k, v in cfg.model.items() if v is not None}  # unset options: the builder's defaults
+    # every field, a default included (a model.pt saved before issue 31 lacks roi_backward);
+    # the rpn_* counts that are null: torchvision's defaults
+    m = {k: v for k, v in cfg.model.model_dump().items() if v is not None}
     arch, width, norm, frozen = m.pop("arch"), m.pop("width"), m.pop("norm"), m.pop("frozen_bn")
     model = build_maskrcnn(arch, width, norm, **m)
     if load_init:

@@ -11,7 +11,8 @@ Node kinds and what each runs (every one is an ``alp`` command a user could type
                                                                                eval/SPLIT)
 
 A node's key hashes its resolved config (paths of inputs left out), its inputs' keys, and the
-code version that matters to it: the declared result version of its kind
+code version that matters to it: the key format's version (``alp.reproduce.keys.KEY_VERSION``,
+bumped when what a key hashes changes meaning), the declared result version of its kind
 (``alp.provenance.RESULT_VERSIONS``, bumped with any change that alters results) and the
 versions of torch and vizdoom. Same key: same result, so the cache serves it; a changed
 config, input or result version gives a new key and the node (and everything below it)
@@ -111,15 +112,6 @@ def _strip(cfg: dict, *keys: str) -> dict:
         if isinstance(node, dict):
             node.pop(parts[-1], None)
     return cfg
-
-
-def _keyed_config(cfg: dict) -> dict:
-    """A pretraining config as its key hashes it: ``speed.legacy_update: false``, removed in issue
-    31 (it was false in every config, and its removal changes no result), is put back, so that
-    the nodes finished before keep their keys and stay served."""
-    if "speed" not in cfg:
-        return cfg
-    return {**cfg, "speed": {"legacy_update": False, **cfg["speed"]}}
 
 
 class Planner:
@@ -242,7 +234,7 @@ class Planner:
         if m.weights:
             inputs["weights"] = file_hash(self.weights[m.weights])
             overrides.append(f"{T.WEIGHTS_KEY}={self.weights[m.weights]}")
-        key = make_key({"kind": "pretrain", "config": _keyed_config(cfg), "inputs": inputs,
+        key = make_key({"kind": "pretrain", "config": cfg, "inputs": inputs,
                         "code": code_version("pretrain")})
         return self._add(Node(name, "pretrain", key, tuple(deps), self._dir("pretrain", name, key),
                               {"method": method, "config": m.config, "scale": self.scale, "overrides": overrides,
@@ -269,9 +261,7 @@ class Planner:
         overrides = [*self.ov.get("finetune", []), *self.ov.get(task, []), *(table.finetune if own else ()),
                      f"train.seed={seed}"]
         cfg = load_config(task, self.scale, overrides).to_dict()  # a plain dict: stripped and hashed
-        # train.bf16 (added after the cpu grid was published) enters the key only when on, so the
-        # fine-tunes finished before it keep their keys and stay served
-        cfg = _strip(cfg, "data", "init", "init_file", *(() if cfg["train"]["bf16"] else ("train.bf16",)))
+        cfg = _strip(cfg, "data", "init", "init_file")
         dnode = self.pretrain_node(data, seed)
         deps, inputs = [dnode.name], {"data": dnode.key}
         if rep in T.FIXED_REPRESENTATIONS:

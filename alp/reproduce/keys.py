@@ -10,14 +10,27 @@ import json
 from dataclasses import dataclass, field
 
 
+# The version of what a key hashes, in every node's key (through ``code_version``). Bump it when
+# the same key could otherwise name a different computation, or a different key the same one.
+#   1 (unwritten): configs left some keys unset, their meaning in code, and shims kept old keys
+#   2 (issue 31): the configs carry those defaults explicitly (ppo.normalize_advantages,
+#     ppo.overlap, reward.view_stats, reward.draws, speed.bf16, detect's model.roi_backward,
+#     depth's model.channels_last) and the shims are gone (speed.legacy_update, train.bf16).
+#     Caches made before are recomputed, not silently reused under the new meaning. Published
+#     results (docs/results-*) keep their old keys in their files: the report reads those.
+KEY_VERSION = 2
+
+
 def code_version(kind: str) -> dict:
-    """What decides a node's code: its kind's declared result version and the libraries' versions."""
+    """What decides a node's code: the key format's version (``KEY_VERSION``), its kind's
+    declared result version and the libraries' versions."""
     import torch
     import vizdoom
 
     from alp.provenance import RESULT_VERSIONS
 
-    return {"result_version": RESULT_VERSIONS[kind], "torch": torch.__version__, "vizdoom": vizdoom.__version__}
+    return {"key_version": KEY_VERSION, "result_version": RESULT_VERSIONS[kind], "torch": torch.__version__,
+            "vizdoom": vizdoom.__version__}
 
 
 @functools.lru_cache(maxsize=None)

@@ -54,7 +54,14 @@ def check_start(cfg: Pretrain, run_dir: Path, resume: bool, ckpt_path: Path, dev
     if not resume:
         return None
     ckpt = read_checkpoint(ckpt_path, device)
-    changed = config_changes(to_dict(ckpt.get("config") or {}), cfg.to_dict())
+    # both as the schema fills them, so that a checkpoint saved before a key was written out
+    # (issue 31's defaults, the dropped speed.legacy_update) compares by the value it ran with
+    old = to_dict(ckpt.get("config") or {})
+    try:
+        old = check_config(old).model_dump()
+    except UserError as e:
+        raise UserError(f"--resume: the checkpoint's config no longer loads: {e}") from None
+    changed = config_changes(old, cfg.model_dump())
     if changed:
         raise UserError(f"--resume keeps the run's config; these differ from the checkpoint's: "
                         f"{', '.join(changed)} (only {', '.join(RESUME_MAY_CHANGE)} may change)")

@@ -29,8 +29,7 @@ class Learner:
         self.ppo = PPO.from_config(cfg.ppo, nets.actor_critic, nets.aux_losses,
                                    {name: loss.coef for name, loss in nets.aux_losses.items()},
                                    grad_hook,
-                                   # speed.bf16 is optional (the cache keys): unset is fp32
-                                   autocast_device=autocast_device(device, cfg.speed.bf16 is True))
+                                   autocast_device=autocast_device(device, cfg.speed.bf16))
         self.reward_trainer = None
         if nets.reward_model is not None:
             r = cfg.reward

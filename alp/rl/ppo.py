@@ -73,8 +73,7 @@ class PPO:
                    num_minibatches=cfg.num_minibatches, value_coef=cfg.value_coef,
                    entropy_coef=cfg.entropy_coef, max_grad_norm=cfg.max_grad_norm,
                    clip_value_loss=cfg.clip_value_loss, grad_hook=grad_hook,
-                   # ppo.normalize_advantages is Optional in the schema (its cache keys): unset is false
-                   normalize_advantages=cfg.normalize_advantages is True, autocast_device=autocast_device,
+                   normalize_advantages=cfg.normalize_advantages, autocast_device=autocast_device,
                    clip=cfg.clip, lr_anneal=cfg.lr_anneal, clip_anneal=cfg.clip_anneal)
 
     def set_progress(self, frac: float) -> tuple[float, float]:

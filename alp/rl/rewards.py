@@ -189,7 +189,7 @@ class RNDReward(nn.Module):
         """``reward.type=rnd``: on an own backbone (trained, with a frozen random target backbone),
         on the policy's detached features, or on a momentum copy of the policy backbone."""
         if cfg.encoder == "momentum":  # contrastive ALP (appendix C): the reward reads a momentum copy
-            # reward.momentum is optional (the cache keys): unset is MOMENTUM
+            # reward.momentum is optional (only encoder=momentum reads it): unset is MOMENTUM
             return MomentumRNDReward(features_dim, cfg.rnd_hidden, cfg.rnd_out, policy_backbone,
                                      cfg.get("momentum", MOMENTUM))
         # encoder=shared is refused by the schema for rnd (the RND error on a trained backbone can be
@@ -286,16 +286,15 @@ class CRLReward(nn.Module):
                     generator: torch.Generator | None = None) -> nn.Module:
         """``reward.type=crl``: on an own backbone, on the policy backbone (frozen, or trained by
         the InfoNCE with ``encoder=shared``), or with the reward on a momentum copy of it."""
-        view_stats = cfg.view_stats or "update"  # optional key: unset keeps the old behaviour
         if cfg.encoder == "momentum":
             return MomentumCRLReward(features_dim, cfg.crl_hidden, cfg.crl_out, cfg.temperature,
                                      policy_backbone, cfg.get("momentum", MOMENTUM), generator,
-                                     views=cfg.views, view_stats=view_stats)
+                                     views=cfg.views, view_stats=cfg.view_stats)
         own = cfg.encoder == "own"
         enc = make_backbone() if own else None
         return cls(features_dim, cfg.crl_hidden, cfg.crl_out, cfg.temperature, enc,
                    None if own else policy_backbone, generator, train_shared=cfg.encoder == "shared",
-                   views=cfg.views, view_stats=view_stats, draws=cfg.draws or 1)
+                   views=cfg.views, view_stats=cfg.view_stats, draws=cfg.draws)
 
 
 class MomentumRNDReward(RNDReward):
