@@ -116,7 +116,7 @@ def merge(base: dict, update: dict, path: str = "", strict: bool = True, optiona
     """Return ``base`` updated recursively by ``update`` (typed configs are read as their
     ``to_dict``), as a new plain dict; with ``strict``, keys must exist, or be
     among ``optional`` (dotted paths from the root of ``base``: keys the schema knows but a
-    shipped config leaves unset, such as ``speed.bf16``)."""
+    shipped config leaves unset, such as ``log.snapshot_frames``)."""
     out = copy.deepcopy(to_dict(base))
     update = to_dict(update)
     for key, val in update.items():
@@ -177,7 +177,7 @@ def load_config(name_or_path: str, scale: str | None = None, overrides: Iterable
     cfg = _resolve(name_or_path, scale)
     before = copy.deepcopy(cfg)
     # not strict: the schema rejects an unknown key with the same message, and it also knows the
-    # optional keys a shipped config leaves out (reward.views, reward.draws, ...)
+    # optional keys a shipped config leaves out (reward.views, reward.momentum, ...)
     cfg = merge(cfg, parse_overrides(overrides), strict=False)
     cfg["name"] = cfg.get("name") or Path(name_or_path).stem
     cfg["scale"] = scale if scale is not None else cfg.get("scale")  # a saved config.yaml keeps its scale

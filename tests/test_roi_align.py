@@ -114,6 +114,10 @@ def test_roi_backward_option_is_validated():
     assert type(model.roi_heads.box_roi_pool) is torchvision.ops.MultiScaleRoIAlign
     with pytest.raises(UserError, match="roi_backward"):
         load_config("detect", "smoke", ["model.roi_backward=cuda"])
+    # the default (detect.yaml's matmul), also for a model.pt's config saved before the key was written out
+    saved = load_config("detect", "smoke", ["device=cpu", "init=scratch"]).to_dict()
+    assert saved["model"].pop("roi_backward") == "matmul"
+    assert type(maskrcnn_from_config(saved).roi_heads.mask_roi_pool) is FastBackwardMultiScaleRoIAlign
 
 
 def test_bench_finetune_times_variants_side_by_side(real_frames, capsys):

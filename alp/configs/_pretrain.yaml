@@ -65,7 +65,7 @@ reward:
   draws: 1              # crl: the reward is the mean over this many pairs of views (1: the original's one pair;
                         # more only for own, policy or shared encoders)
   # momentum: 0.95      # encoder=momentum only (unset: alp.rl.rewards.MOMENTUM); no other encoder reads it
-  # views: {...}        # crl's augmentation (unset: alp.config_schema.Views' defaults; crl.yaml and crl_alp.yaml set it)
+  # views: {...}        # crl's augmentation (unset: alp.config_schema.Views' defaults; crl.yaml, crl_alp.yaml set it)
 speed:
   bf16: false           # true: bf16 autocast of the update's backbone and IDM passes, on CPUs with AMX or
                         # avx512_bf16 (fp32 elsewhere, with a note; alp/models/precision.py)
