@@ -435,9 +435,9 @@ def scale_note(scale: str) -> str:
                  f"recipe. The committed 3-seed cpu grid, `{REFERENCE_REPORT}` in the source tree, is the reference "
                  "so far; its detectors sit at 2-4 AP50, too low to tell the representations apart.")
     else:
-        where = (f"The scale sized to answer the paper's question on 2 CPU cores is {ANSWER_SCALE} "
-                 f"(`docs/results-{ANSWER_SCALE}.md`); its committed report, `docs/results-{ANSWER_SCALE}/report.md` "
-                 "in the source tree, fills in as its seeds finish.")
+        where = (f"The scale that answers the paper's question on 2 CPU cores is {ANSWER_SCALE}, with the recipe "
+                 f"that `docs/calibration.md` measured (`docs/results-{ANSWER_SCALE}.md`); its committed report, "
+                 f"`docs/results-{ANSWER_SCALE}/report.md` in the source tree, fills in as its seeds finish.")
     if scale == "smoke":
         return ("**The smoke scale is a pipeline check, not a result.** Every node ran (evaluation sets, 512-frame "
                 "pretraining runs, 30-step fine-tunes of tiny models, evaluations), so the code path works end to "
