@@ -21,9 +21,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-# (record key, column title, percent, higher is better): as alp.reproduce.probes.COLUMNS
-COLUMNS = (("depth_rmse", "depth RMSE (m)", False, False), ("presence_map", "presence mAP", True, True),
-           ("semantic_miou", "semantic mIoU", True, True))
+from alp.reproduce.probes import COLUMNS, flat_metrics  # (key, column title, percent, higher is better)
 
 
 def points(run_dir: Path) -> list[tuple[int, Path]]:
@@ -72,9 +70,7 @@ def load(results: Path) -> list[dict]:
 
 
 def _value(rec: dict, split: str, key: str) -> float | None:
-    m = rec["metrics"].get(split) or {}
-    return {"depth_rmse": (m.get("depth") or {}).get("rmse"), "presence_map": (m.get("presence") or {}).get("map"),
-            "semantic_miou": (m.get("semantic") or {}).get("miou")}[key]
+    return flat_metrics(rec["metrics"].get(split) or {})[key]
 
 
 def table(a) -> None:

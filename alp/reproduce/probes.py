@@ -101,6 +101,17 @@ def add_probe_nodes(planner, table_ids: list[str], methods: set[str] | None) -> 
 # ----------------------------------------------------------------------------- the node
 
 
+def flat_metrics(m: dict) -> dict:
+    """One split's metrics of an ``alp probe`` JSON, flattened to the report's keys (``COLUMNS``)."""
+    return {
+        "depth_rmse": (m.get("depth") or {}).get("rmse"),
+        "depth_rmse_mean_baseline": (m.get("depth") or {}).get("rmse_mean_baseline"),
+        "presence_map": (m.get("presence") or {}).get("map"),
+        "semantic_miou": (m.get("semantic") or {}).get("miou"),
+        "semantic_miou_objects": (m.get("semantic") or {}).get("miou_objects"),
+    }
+
+
 def run_probe_node(d: Path, s: dict, alp) -> dict:
     """Run ``alp probe`` for a probe node (``alp``: ``alp.reproduce.node._alp``); its small result."""
     out = d / "probe.json"
@@ -108,15 +119,7 @@ def run_probe_node(d: Path, s: dict, alp) -> dict:
     alp(["probe", s["repr"], "--data", s["data"], *evals, "--out", str(out), "--scale", s["scale"], "--no-progress",
          *s["overrides"]])
     rec = json.loads(out.read_text())
-    metrics = {}
-    for split, m in rec["metrics"].items():
-        metrics[split] = {
-            "depth_rmse": (m.get("depth") or {}).get("rmse"),
-            "depth_rmse_mean_baseline": (m.get("depth") or {}).get("rmse_mean_baseline"),
-            "presence_map": (m.get("presence") or {}).get("map"),
-            "semantic_miou": (m.get("semantic") or {}).get("miou"),
-            "semantic_miou_objects": (m.get("semantic") or {}).get("miou_objects"),
-        }
+    metrics = {split: flat_metrics(m) for split, m in rec["metrics"].items()}
     b = rec["backbone"]
     return {"backbone": {k: b.get(k) for k in ("arch", "width", "norm", "input_pool", "init", "method", "frames")},
             "n_images": rec["n_images"], "feature_dims": rec["feature_dims"], "metrics": metrics,

@@ -280,6 +280,7 @@ class Pretrainer:
             try:
                 while self.update < stop_at:
                     collected = self._step_collects()  # a collection is checkpointed at once
+                    before = self.frames
                     try:
                         m = self.train_update()
                     except NonFiniteLoss as e:
@@ -290,7 +291,7 @@ class Pretrainer:
                         print(f"alp pretrain: stopped at update {self.update}: {e}; {kept}", flush=True)
                         return 3
                     self.history.append(m)
-                    self._export_snapshots(self.frames - self.T * self.num_envs * self.dist.world_size, self.frames)
+                    self._export_snapshots(before, self.frames)
                     self.runlog.scalars(m, self.update, self.frames, self.episodes.last_trajectories)
                     RunLog.advance(bar, m)
                     every = self.cfg.log.checkpoint_every
