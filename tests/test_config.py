@@ -58,10 +58,13 @@ def test_child_top_level_value_beats_parent_scale_value(tmp_path):
 
 
 def test_ppo_sf_keeps_its_encoder_at_every_scale_without_repeating_it():
-    assert "scales" not in yaml.safe_load((CONFIG_DIR / "ppo_sf.yaml").read_text())
+    scales = yaml.safe_load((CONFIG_DIR / "ppo_sf.yaml").read_text()).get("scales", {})
+    assert all("model" not in block for block in scales.values())
     for scale in ("smoke", "cpu", "paper"):
         m = load_config("ppo_sf", scale)["model"]
         assert (m["backbone"]["arch"], m["hidden_size"], m["core"]) == ("sf_conv", 512, "gru"), scale
+    # as many envs as alp/bench/sample_factory.sh gives Sample Factory (2 workers x 8) at the 2-core scale
+    assert load_config("ppo_sf", "cpu").num_envs == 16 and load_config("ppo_sf", "smoke").num_envs == 2
 
 
 def test_bad_scales_block_and_inheritance_cycle_are_one_line_errors(tmp_path):

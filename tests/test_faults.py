@@ -847,13 +847,16 @@ def test_issue30_F2_F4_damaged_bookkeeping_and_a_node_folder_removed_while_repro
     assert r.returncode == 2 and len(err) == 1 and "plan.json is damaged" in err[0], r.stderr
 
 
-def test_issue30_sigterm_of_reproduce_says_so_and_stops_its_nodes(tmp_path):
-    """Item 7: SIGTERM of `alp reproduce` (mid eval-set collection) exits by the signal, with one line
-    saying what happened and what to do; no engine outlives it."""
-    rec = _harness(_reproduce_cmd(tmp_path / "cache", tmp_path / "results"), engines=1, sig=signal.SIGTERM,
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_issue30_a_signal_to_reproduce_alone_says_so_and_stops_its_nodes(tmp_path, sig):
+    """Item 7: SIGTERM or SIGINT sent to the `alp reproduce` process alone (as `kill -INT PID` does,
+    mid eval-set collection) ends it by that signal, with one line saying what happened and what to
+    do; no engine outlives it. A SIGINT once left the launcher waiting for its running node to finish."""
+    rec = _harness(_reproduce_cmd(tmp_path / "cache", tmp_path / "results"), engines=1, sig=sig,
                    timeout=300)
-    assert rec["rc"] == -signal.SIGTERM and rec["alive"] == [], rec
-    lines = [l for l in rec["stderr"].splitlines() if "SIGTERM" in l]
+    assert rec["rc"] == -sig and rec["alive"] == [], rec
+    name = signal.Signals(sig).name
+    lines = [l for l in rec["stderr"].splitlines() if name in l]
     assert len(lines) == 1 and "run the same command again" in lines[0], rec["stderr"]
 
 

@@ -68,24 +68,32 @@ def _run_seeds(arg: str | None) -> set[int] | None:
 
 
 @contextlib.contextmanager
-def _say_on_sigterm(results: Path):
-    """While the nodes run, SIGTERM prints one line before the launcher ends as SIGTERM ends it
-    (exit 143): its nodes get SIGTERM from their launcher watch (pretraining checkpoints first)."""
-    def on_term(signum, frame):
-        print(f"alp reproduce: stopped by SIGTERM; the running nodes stop too (pretraining saves a checkpoint). "
+def _say_on_stop(results: Path):
+    """While the nodes run, SIGTERM or SIGINT prints one line, then the launcher ends as that signal
+    ends it (exit 143 or 130). Its nodes get one SIGTERM from their launcher watch and stop after
+    their current step (pretraining saves a checkpoint first).
+
+    SIGINT is handled too, not left to Python: a KeyboardInterrupt would make the launcher wait in
+    its thread pool for the running nodes to finish, hours later. The nodes run in sessions of their
+    own (``alp.reproduce.launch``), so a terminal's Ctrl-C reaches the launcher alone and a node never
+    gets a second signal, which would stop it before its checkpoint."""
+    def on_stop(signum, frame):
+        name = signal.Signals(signum).name
+        print(f"alp reproduce: stopped by {name}; the running nodes stop too (pretraining saves a checkpoint). "
               f"Finished nodes are in the cache and in {results}; run the same command again to go on.",
               file=sys.stderr, flush=True)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
-        os.kill(os.getpid(), signal.SIGTERM)
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
 
     if threading.current_thread() is not threading.main_thread():  # signal handlers: main thread only
         yield
         return
-    old = signal.signal(signal.SIGTERM, on_term)
+    old = {sig: signal.signal(sig, on_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 def run_reproduce(args) -> int:
@@ -141,7 +149,7 @@ def run_reproduce(args) -> int:
         md, html = build_report(results)
         print(f"alp reproduce: the cache's finished nodes of this plan copied to {results}; report: {md} ({html})")
         return 0
-    with _say_on_sigterm(results):
+    with _say_on_stop(results):
         summary = run_plan(to_run, cache.resolve(), jobs=args.jobs, launcher=args.launcher,
                            node_start=args.node_start,
                            on_done=lambda name: sync_node(name, plan_json["nodes"][name], cache.resolve(), results,

@@ -120,8 +120,9 @@ def run_node_process(cache: str, node_dir: str, start: str = "fresh") -> tuple[b
             rc = proc.exitcode
         else:
             env = {**os.environ, "ALP_REPRODUCE_PARENT": str(os.getpid()), "PYTHONUNBUFFERED": "1"}
+            # a session of its own: a terminal's Ctrl-C goes to the launcher alone, whose end stops the node
             rc = subprocess.call([sys.executable, "-P", "-m", "alp.reproduce.node", cache, node_dir], stdout=log,
-                                 stderr=subprocess.STDOUT, env=env)
+                                 stderr=subprocess.STDOUT, env=env, start_new_session=True)
     if rc == 0:
         return True, "", time.time() - t0
     if rc == SERVED:

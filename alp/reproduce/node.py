@@ -507,6 +507,7 @@ def run_forked(cache: str, node_dir: str, alp_file: str, launcher_pid: int, star
     import alp
 
     like_a_fresh_process(start_method)
+    os.setsid()  # as a fresh node's session: a terminal's Ctrl-C goes to the launcher alone, whose end stops it
     fd = os.open(Path(cache) / node_dir / "log.txt", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     os.dup2(fd, 1)
     os.dup2(fd, 2)
