@@ -497,6 +497,8 @@ class Pretrain(Section):
     total_frames: Count
     torch_threads: Count
     learner_threads: Int(ge=0)
+    # a priority (issue 32): the default lets a run saved before the key existed load and resume
+    overlap_worker_nice: Int(ge=0, le=19) = 10  # = _pretrain.yaml's
     device: Device
     model: PolicyModel
     method: Method

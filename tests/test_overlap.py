@@ -80,8 +80,9 @@ def _journal(run: Path) -> list[dict]:
 def test_killed_with_sigkill_and_resumed_ends_as_the_uninterrupted_run(tmp_path):
     """rnd_alp at smoke scale with overlap, 6 updates, collecting labelled frames: killed with
     SIGKILL once its first checkpoint exists (it holds a rollout acted but not learned from),
-    then resumed to the end. Its networks, optimiser, normaliser, episode log and dataset equal
-    those of an uninterrupted run, bit for bit; so nothing depends on the threads' timing."""
+    then resumed to the end (with ``overlap_worker_nice=0``). Its networks, optimiser, normaliser,
+    episode log and dataset equal those of an uninterrupted run, bit for bit; so nothing depends on
+    the threads' timing or the workers' priority."""
     over = ["log.checkpoint_every=1", "env.max_steps=48"]  # episodes end: their log is checked
     full, run = tmp_path / "full", tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -98,8 +99,10 @@ def test_killed_with_sigkill_and_resumed_ends_as_the_uninterrupted_run(tmp_path)
     killed_at = _ckpt(run)["update"]
     assert 1 <= killed_at < 6
     assert _ckpt(run)["overlap"]["pending"] is not None  # the in-flight rollout was checkpointed
-    subprocess.run([*alp, "--out", str(run), "--resume", "--max-updates", str(6 - killed_at), *SMOKE, *over], env=env,
-                   check=True, capture_output=True)
+    # resumed with its workers at this process's priority, not 10 nicer: a priority may change on
+    # resume, and the numbers do not depend on it
+    subprocess.run([*alp, "--out", str(run), "--resume", "--max-updates", str(6 - killed_at), *SMOKE, *over,
+                    "overlap_worker_nice=0"], env=env, check=True, capture_output=True)
     a, b = _ckpt(run), _ckpt(full)
     assert a["update"] == b["update"] == 6
     for net, state in b["models"].items():
@@ -125,6 +128,21 @@ def test_split_run_in_process_continues_exactly(tmp_path):
         for k in ("ppo/total_loss", "idm/loss", "reward/loss", "reward/intrinsic_raw", "policy/action_share_0"):
             assert a[k] == b[k], (k, a["update"])
     assert _same(_weights(full.nets.actor_critic), _weights(second.nets.actor_critic))
+
+
+def test_with_overlap_the_env_workers_yield_to_the_update_and_without_it_they_do_not(tmp_path):
+    """``overlap_worker_nice`` (10 by default) applies with ``ppo.overlap`` alone: the synchronous
+    loop's acting is its critical path, so its workers keep this process's priority."""
+    import os
+
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    for overlap, want in (("true", min(19, own + 10)), ("false", own)):
+        cfg = _cfg("rnd_alp", "collect.enabled=false", "log.checkpoint_every=0", f"ppo.overlap={overlap}")
+        tr = Pretrainer(cfg, tmp_path / f"run-{overlap}", log=False)
+        try:
+            assert [os.getpriority(os.PRIO_PROCESS, p) for p in tr.envs.worker_pids()] == [want] * tr.num_envs
+        finally:
+            tr.close()
 
 
 def test_overlap_with_ddppo_is_refused_in_one_line(tmp_path, monkeypatch):

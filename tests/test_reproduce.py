@@ -129,6 +129,17 @@ def test_key_version_is_in_every_node_key(tmp_path, monkeypatch):
     assert [n for n in p.nodes if p.nodes[n].key == q.nodes[n].key] == []
 
 
+def test_a_scheduling_key_leaves_every_key_as_it_was_and_a_computing_key_changes_them(tmp_path):
+    """``overlap_worker_nice`` (a priority: SCHEDULING_KEYS) is left out of the keys, so a cache
+    stays valid across it; ``ppo.lr`` beside it changes every pretraining key and its dependents'."""
+    base = Planner("smoke", 1, tmp_path).plan(["T3"])
+    nice = Planner("smoke", 1, tmp_path, parse_overrides(["pretrain.overlap_worker_nice=3"])).plan(["T3"])
+    lr = Planner("smoke", 1, tmp_path, parse_overrides(["pretrain.ppo.lr=1e-3"])).plan(["T3"])
+    assert {n: v.key for n, v in nice.nodes.items()} == {n: v.key for n, v in base.nodes.items()}
+    pre = [n for n, v in base.nodes.items() if v.kind == "pretrain"]
+    assert pre and all(lr.nodes[n].key != base.nodes[n].key for n in pre)
+
+
 def test_bad_overrides_and_weights_are_one_line_errors(tmp_path):
     with pytest.raises(UserError, match="unknown target 'detcet'"):
         parse_overrides(["detcet.train.lr=1"])

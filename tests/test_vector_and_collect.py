@@ -9,6 +9,27 @@ import pytest
 from alp.envs import make_vector_env
 
 
+def test_workers_and_their_engines_run_at_the_nice_increment_a_restarted_one_too():
+    """``nice=5``: each worker and the ViZDoom engine it starts run 5 nicer than this process,
+    and so does the worker that replaces a killed one; 20 is refused in one line."""
+    import os
+
+    own = os.getpriority(os.PRIO_PROCESS, 0)
+    venv = make_vector_env({"scenes": "freedoom2:MAP01"}, num_envs=2, seed=3, nice=5)
+    try:
+        venv.reset()
+        venv.kill_worker(0)
+        venv.step([0, 0])
+        venv.step([0, 0])  # the new worker's engine is known after its first answer
+        procs = venv.worker_pids() + [p for e in venv.engine_pids() for p in e]
+        assert len(procs) >= 4
+        assert [os.getpriority(os.PRIO_PROCESS, p) for p in procs] == [min(19, own + 5)] * len(procs)
+    finally:
+        venv.close()
+    with pytest.raises(ValueError, match="nice=20"):
+        make_vector_env({"scenes": "freedoom2:MAP01"}, num_envs=1, nice=20)
+
+
 def test_killed_worker_is_replaced_others_continue():
     venv = make_vector_env({"scenes": "freedoom2:MAP01,freedoom2:MAP02"}, num_envs=2, seed=3)
     try:

@@ -9,6 +9,9 @@ total_frames: 8000000   # agent steps over all ranks (paper: 8M)
 torch_threads: 1         # more threads thrash when the cores are shared
 learner_threads: 0       # torch threads for the update, while the envs wait (0: as torch_threads; with
                          # ppo.overlap the envs do not wait and the update runs on torch_threads)
+overlap_worker_nice: 10  # with ppo.overlap: the env workers and their engines run this much nicer (0-19), so
+                         # that the update thread, which sets the pace, keeps its core. Timing only: the
+                         # same numbers come out, and node keys leave it out (docs/benchmarks.md)
 device: auto            # auto | cpu | cuda
 model:
   backbone: {arch: resnet50, width: 1.0, norm: bn, input_pool: true}

@@ -70,9 +70,12 @@ SCENE_BYTES = 128
 
 
 def _worker(index: int, env_cfg: dict, seed: int, pipe, shared: dict, shapes: dict, ctl, res, scenes,
-            go, done) -> None:
+            go, done, nice: int = 0) -> None:
     import os
     import signal
+
+    if nice:
+        os.nice(nice)  # before the engine starts: it inherits the increment
 
     # Ctrl-C in a terminal reaches the whole process group: let the parent decide
     # (checkpoint, then close us) instead of workers dying mid-step.
@@ -155,7 +158,8 @@ class DoomVectorEnv(gym.vector.VectorEnv):
 
     metadata = {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
 
-    def __init__(self, env_cfg: dict, num_envs: int, seed: int = 0, context: str = "spawn", timeout: float = 120.0):
+    def __init__(self, env_cfg: dict, num_envs: int, seed: int = 0, context: str = "spawn", timeout: float = 120.0,
+                 nice: int = 0):
         probe = make_env(env_cfg)  # validates the config here, with a clear error, and gives spaces
         self.single_observation_space = probe.observation_space
         self.single_action_space = probe.action_space
@@ -168,6 +172,11 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, self.num_envs)
         self.action_space = gym.spaces.MultiDiscrete([3] * self.num_envs)
         self.env_cfg, self.seed, self.timeout = {**env_cfg, "obs": "dict"}, int(seed), timeout
+        if not 0 <= int(nice) <= 19:
+            raise ValueError(f"nice={nice}: the workers' nice increment must be 0-19")
+        # how much nicer than us the workers (and the engines they start, which inherit it) run:
+        # scheduling only, the same frames come out (Pretrainer sets it with ppo.overlap)
+        self.nice = int(nice)
         self._ctx = mp.get_context(context)
         h, w, _ = (probe.observation_space if self.obs == "rgb" else probe.observation_space["rgb"]).shape
         self._shapes = {"rgb": (self.num_envs, h, w, 3)}
@@ -204,7 +213,7 @@ class DoomVectorEnv(gym.vector.VectorEnv):
         self._go[i], self._done[i] = self._ctx.Semaphore(0), self._ctx.Semaphore(0)
         p = self._ctx.Process(target=_worker, args=(i, self.env_cfg, seed, child, self._shared, self._shapes,
                                                     self._ctl_raw, self._res_raw, self._scene_raw, self._go[i],
-                                                    self._done[i]),
+                                                    self._done[i], self.nice),
                               daemon=True, name=f"alp-doom-{i}")
         p.start()
         child.close()

@@ -102,6 +102,11 @@ def parse_overrides(items: list[str]) -> dict[str, list[str]]:
     return out
 
 
+# Keys that change when a node's processes run, never what they compute: left out of its key,
+# so that a cache stays valid across them (a pretraining run's overlap_worker_nice: a priority)
+SCHEDULING_KEYS = ("overlap_worker_nice",)
+
+
 def _strip(cfg: dict, *keys: str) -> dict:
     """A copy of ``cfg`` without ``keys`` (dotted): paths of inputs, which the key replaces by their keys."""
     cfg = copy.deepcopy(cfg)
@@ -223,7 +228,7 @@ class Planner:
         name = f"pretrain/{method}/s{seed}"
         if name in self.nodes:
             return self.nodes[name]
-        cfg = _strip(self._pretrain_config(m, seed), T.FRAMES_KEY, T.WEIGHTS_KEY)
+        cfg = _strip(self._pretrain_config(m, seed), T.FRAMES_KEY, T.WEIGHTS_KEY, *SCHEDULING_KEYS)
         overrides = self._pretrain_overrides(m, seed)
         deps, inputs = [], {}
         if m.frames_from:

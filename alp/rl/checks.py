@@ -14,8 +14,9 @@ from alp.errors import UserError
 from alp.rl.checkpoint import CHECKPOINT, read_checkpoint
 
 # Keys a resume may change: how the run is shown, how often it saves, how many threads it
-# uses; nothing that the numbers it computes depend on.
-RESUME_MAY_CHANGE = ("log.progress", "log.checkpoint_every", "log.map_every", "log.snapshot_frames", "torch_threads", "learner_threads")
+# uses and at what priority; nothing that the numbers it computes depend on.
+RESUME_MAY_CHANGE = ("log.progress", "log.checkpoint_every", "log.map_every", "log.snapshot_frames", "torch_threads",
+                     "learner_threads", "overlap_worker_nice")
 
 def check_pretrain_config(cfg: Pretrain | dict) -> Pretrain:
     """The typed config the run reads. One from ``load_config`` was checked there and is taken as

@@ -101,7 +101,11 @@ class Pretrainer:
             save_config(cfg, self.run_dir / "config.yaml")
         self._build_learning(cfg.seed)
         self.env_seed = cfg.seed + 100003 * self.rank
-        self.envs = make_vector_env(cfg.env, self.num_envs, self.env_seed)
+        overlapped = self.learner is not None and cfg.ppo.overlap
+        # With overlap the update thread sets the pace and the envs wait for it (docs/benchmarks.md):
+        # the env workers and their engines yield their core to it (overlap_worker_nice; timing only)
+        self.envs = make_vector_env(cfg.env, self.num_envs, self.env_seed,
+                                    nice=cfg.overlap_worker_nice if overlapped else 0)
         obs_shape = tuple(self.envs.single_observation_space["rgb"].shape)  # (H, W, 3)
         ac = self.nets.actor_critic
         self.storage = RolloutStorage(self.T, self.num_envs, obs_shape, cfg.model.hidden_size,
@@ -116,7 +120,7 @@ class Pretrainer:
         # (measured: 2 threads beside the acting thread were no faster for rnd_alp, and slowed ppo_sf's
         # acting, docs/benchmarks.md)
         self.overlap = None
-        if self.learner is not None and cfg.ppo.overlap:
+        if overlapped:
             self.overlap = Overlap(ac, self.storage, self.act_threads, cfg.seed + 1000 * self.rank + 500009)
         actor = Actor(None if self.learner is None else (self.overlap.acting if self.overlap else ac), self.np_rng,
                       explorers, generator=self.overlap.generator if self.overlap else None)
