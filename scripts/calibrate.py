@@ -58,6 +58,8 @@ POINTS: dict[str, tuple[str, list[str]]] = {
     "depth-s1500": ("depth", ["train.max_steps=1500"]),
     "depth-s6000": ("depth", ["train.max_steps=6000", "train.val_every=1000"]),
     "depth-s6000-silog": ("depth", ["train.max_steps=6000", "train.val_every=1000", "train.loss=silog"]),
+    # the squared error, which is what RMSE scores (the recipe trains on l1)
+    "depth-s6000-l2": ("depth", ["train.max_steps=6000", "train.val_every=1000", "train.loss=l2"]),
 }
 # point -> images of the training set it fine-tunes on (every k-th image: the set is ordered by
 # scene, 160 per scene, so each scene keeps the same share); the others use all of it
@@ -65,7 +67,7 @@ SUBSETS = {"d-s4000-n1000": 1000, "d-s4000-n2000": 2000}
 ORDER = ["d-s2000", "d-s4000-lean", "depth-s1500", "d-s8000", "d-s4000", "depth-s6000", "d-s4000-w0.25",
          "d-s4000-anchors4", "d-s8000-lean", "d-s4000-lr0.04", "d-s800", "d-s4000-gn", "d-s2000-b8",
          "depth-s6000-silog", "d-s16000", "d-s4000-up2", "d-s4000-bf16", "d-s4000-n1000",
-         "d-s4000-n2000"]
+         "d-s4000-n2000", "depth-s6000-l2"]
 assert sorted(ORDER) == sorted(POINTS)
 
 
