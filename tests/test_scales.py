@@ -20,7 +20,8 @@ def test_stage2_builds_the_backbone_that_stage1_trains(scale):
 def test_cpu_long_budgets_and_tables(tmp_path):
     pre, det = load_config("rnd_alp", "cpu-long"), load_config("detect", "cpu-long")
     cpu = load_config("rnd_alp", "cpu")
-    assert pre["total_frames"] == 10 * cpu["total_frames"]
+    assert pre["total_frames"] == 3 * cpu["total_frames"]  # the budget study's choice
+    assert pre["collect"]["events"] == 100 and pre["collect"]["images_per_scene"] * 25 == 4000
     assert all(f < pre["total_frames"] for f in pre["log"]["snapshot_frames"])  # the budget study's points
     assert pre["collect"]["min_instances"] == 1 and pre["speed"] == {"bf16": True}
     # T3Q fine-tunes a quarter of the scale's detection steps; it belongs to cpu-long only

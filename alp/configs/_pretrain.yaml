@@ -113,14 +113,18 @@ scales:
     log: {checkpoint_every: 50, map_every: 100}
   cpu-long:
     # the 2-core scale sized to answer the paper's question (docs/calibration.md, docs/results-cpu-long.md):
-    # the cpu backbone, ten times the frames (one run ~2 h on 2 cores), bf16 updates, and 4,000 labelled
-    # images per method that each hold an object (the recipe docs/calibration.md measured on such data)
+    # the cpu backbone, three times the frames (one run ~40 min on 2 cores), bf16 updates, and 4,000
+    # labelled images per method that each hold an object (the recipe docs/calibration.md measured on such data)
     num_envs: 8
     env_groups: 2
     learner_threads: 2
-    total_frames: 1000000
+    # the budget study (docs/results-cpu-long.md): the frozen probes of rnd_alp stop improving after 300k
+    # frames (measured to 1M), and rnd's from 100k to 300k
+    total_frames: 300000
     model: {backbone: {arch: resnet18, width: 0.125}, hidden_size: 256}
     speed: {bf16: true}
-    collect: {images_per_scene: 160, events: 20, min_instances: 1}
-    log: {checkpoint_every: 50, map_every: 200, snapshot_frames: [100000, 300000]}
+    # 100 events, as the paper: with 20, a scene met at few of them stayed short of its quota (rnd_alp's
+    # 1M-frame run of session 22 kept 2,276 of 4,000 images, 10-160 per scene)
+    collect: {images_per_scene: 160, events: 100, min_instances: 1}
+    log: {checkpoint_every: 50, map_every: 100, snapshot_frames: [100000]}
   paper: {}
