@@ -375,6 +375,46 @@ def test_local_launcher_finishes_seed_by_seed(tmp_path, monkeypatch):
     assert launch.node_seed("evaluate/detect/rnd_alp@rnd/s12/test") == 12 and launch.node_seed("eval/test") == -1
 
 
+def test_local_launcher_gives_a_two_thread_pretraining_two_of_the_jobs_cores(tmp_path, monkeypatch):
+    """``--jobs 2``: a pretraining whose update runs on 2 threads runs alone, and two 1-core
+    fine-tunes run together (a barrier that both must reach, so a launcher that ran them one after
+    the other fails it). The next node waits for its cores rather than a later one jumping ahead.
+    (Nodes here only record themselves: a unit test of the scheduling; the grid tests run real nodes.)"""
+    import threading
+
+    from alp.reproduce import launch
+    from alp.reproduce.graph import Node, Plan
+
+    def node(name, *deps, threads=None):
+        return Node(name, name.split("/")[0], name, tuple(deps), name, {} if threads is None else {"threads": threads})
+
+    nodes = [node("pretrain/a/s0", threads=2), node("pretrain/b/s0", threads=2),
+             node("finetune/a/s0", "pretrain/a/s0"), node("finetune/b/s0", "pretrain/b/s0"), node("finetune/c/s0")]
+    plan = Plan("cpu", 1, [], {n.name: n for n in nodes}, {}, {})
+    lock, running, alone, started = threading.Lock(), set(), {}, []
+    together = threading.Barrier(2, timeout=30)
+
+    def run(cache, d, *a):
+        with lock:
+            alone[d] = not running
+            running.add(d)
+            started.append(d)
+        if d in ("finetune/b/s0", "finetune/c/s0"):
+            together.wait()  # raises BrokenBarrierError unless both run at once
+        with lock:
+            running.discard(d)
+        return True, "", 0.0
+
+    monkeypatch.setattr(launch, "run_node_process", run)
+    summary = launch.RunSummary()
+    launch._run_local(plan, tmp_path, 2, {n.name: False for n in nodes}, summary, log=lambda *a: None)
+    assert sorted(summary.executed) == sorted(n.name for n in nodes) and not summary.failed
+    assert alone["pretrain/a/s0"] and alone["pretrain/b/s0"]
+    # finetune/c (ready from the start) did not jump ahead of pretrain/b, which waited for 2 cores
+    assert started[:3] == ["pretrain/a/s0", "pretrain/b/s0", "finetune/a/s0"]
+    assert launch.node_cores(nodes[0], 1) == 1 and launch.node_cores(node("pretrain/x/s0", threads=0), 4) == 4
+
+
 def test_run_seeds_keeps_those_seeds_and_the_shared_nodes_they_need(tmp_path):
     """``--run-seeds 1``: seed 1's nodes and the evaluation sets, nothing of seed 0; the plan (and so
     the report) still covers both seeds."""

@@ -198,7 +198,10 @@ def add_commands(sub) -> None:
     p.add_argument("--keep-published", action="store_true",
                    help="leave the nodes --results already holds under the same key (a seed published from "
                         "another machine) instead of replacing them with this cache's rerun")
-    p.add_argument("--jobs", type=int, default=1, help="nodes run at once (processes)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="cores for the nodes run at once: a node takes one, a pretraining as many as its "
+                        "update's threads (2 at the cpu scales), so --jobs 2 runs two fine-tunes or one "
+                        "pretraining at a time")
     p.add_argument("--launcher", choices=LAUNCHERS, default="local",
                    help="local processes, or Ray tasks (a Ray cluster from RAY_ADDRESS, else a local one)")
     p.add_argument("--node-start", choices=NODE_STARTS, default="auto",

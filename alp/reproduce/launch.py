@@ -225,6 +225,14 @@ def _report(name: str, ok: bool, msg: str, summary: RunSummary, log, seconds: fl
         log(f"  [{count}] FAILED {name}: {msg}")
 
 
+def node_cores(node, jobs: int) -> int:
+    """How many of ``--jobs``'s cores ``node`` (a ``graph.Node``) takes: the torch threads of its
+    update (a pretraining's ``spec["threads"]``: 2 at the cpu scales; 0, torch's default, means
+    all), 1 for every other node, and at most ``jobs``."""
+    threads = int(node.spec.get("threads", 1))
+    return jobs if threads == 0 else max(1, min(threads, jobs))
+
+
 def node_seed(name: str) -> int:
     """The seed in a node's name (``finetune/detect/rnd_alp@rnd/s1`` -> 1); -1 for shared nodes (eval sets)."""
     m = re.search(r"/s(\d+)(?:/|$)", name)
@@ -252,10 +260,15 @@ def restrict_to_seeds(plan: Plan, seeds: set[int]) -> Plan:
 
 def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log,
                node_start: str = "auto") -> None:
-    """Run the plan's nodes in ``jobs`` processes, **seed by seed**: of the nodes whose inputs are
+    """Run the plan's nodes on ``jobs`` cores, **seed by seed**: of the nodes whose inputs are
     ready, the lowest seed starts first (then plan order), and only when a process is free, so a
     run cut short (a session's end) leaves whole seeds finished rather than every seed's
-    pretraining and no fine-tunes."""
+    pretraining and no fine-tunes.
+
+    A node takes ``node_cores`` of them: a pretraining whose update runs on 2 threads takes 2, and
+    starts only when 2 are free. Two of them on 2 cores ran at 0.4x of one alone (their 4 OpenMP
+    threads thrash). The next node in order waits for its cores; none jumps ahead of it, so the
+    order above holds."""
     ts = graphlib.TopologicalSorter({n: plan.nodes[n].deps for n in plan.nodes})
     ts.prepare()
     order = {n: i for i, n in enumerate(plan.nodes)}
@@ -265,6 +278,7 @@ def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summar
     finished_count = 0
     ready: list[str] = []
     running: dict[cf.Future, str] = {}
+    busy = 0  # cores taken by the running nodes
     with cf.ThreadPoolExecutor(max_workers=jobs) as pool:
         while ts.is_active():
             while new := ts.get_ready():  # cached and skipped nodes free their dependants at once
@@ -278,17 +292,19 @@ def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summar
                     else:
                         ready.append(name)
             ready.sort(key=priority)
-            while ready and len(running) < jobs:
+            while ready and busy + node_cores(plan.nodes[ready[0]], jobs) <= jobs:
                 name = ready.pop(0)
                 node = plan.nodes[name]
                 write_node_json(cache, node)  # its folder may have been removed since the start
                 start = node_start_for(node, node_start)
                 running[pool.submit(run_node_process, str(cache), node.dir, start)] = name
+                busy += node_cores(node, jobs)
             if not running:
                 continue  # everything left was cached or skipped
             finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
             for fut in finished:
                 name = running.pop(fut)
+                busy -= node_cores(plan.nodes[name], jobs)
                 ok, msg, seconds = fut.result()
                 if not ok:
                     bad.add(name)
