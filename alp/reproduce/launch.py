@@ -261,7 +261,7 @@ def restrict_to_seeds(plan: Plan, seeds: set[int]) -> Plan:
 def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log,
                node_start: str = "auto") -> None:
     """Run the plan's nodes on ``jobs`` cores, **seed by seed**: of the nodes whose inputs are
-    ready, the lowest seed starts first (then plan order), and only when a process is free, so a
+    ready, the lowest seed starts first (then plan order), and only when its cores are free, so a
     run cut short (a session's end) leaves whole seeds finished rather than every seed's
     pretraining and no fine-tunes.
 
@@ -297,8 +297,8 @@ def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summar
                 node = plan.nodes[name]
                 write_node_json(cache, node)  # its folder may have been removed since the start
                 start = node_start_for(node, node_start)
-                running[pool.submit(run_node_process, str(cache), node.dir, start)] = name
                 busy += node_cores(node, jobs)
+                running[pool.submit(run_node_process, str(cache), node.dir, start)] = name
             if not running:
                 continue  # everything left was cached or skipped
             finished, _ = cf.wait(running, return_when=cf.FIRST_COMPLETED)
