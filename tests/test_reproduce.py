@@ -429,6 +429,52 @@ def test_run_seeds_keeps_those_seeds_and_the_shared_nodes_they_need(tmp_path):
         restrict_to_seeds(p, {2})
 
 
+def test_keep_published_leaves_out_published_nodes_unless_an_unpublished_node_reads_them(tmp_path, capsys,
+                                                                                         monkeypatch):
+    """A seed cut short in one session goes on in another whose cache is gone: with every node of
+    the plan published but one evaluation, only that evaluation and the nodes whose files it reads
+    (its fine-tune, that fine-tune's pretraining, the evaluation set) run again. A node published
+    under another key is not left out. A rerun is recorded in the kept node, and a rerun whose
+    summary differs from the published one is said on stderr."""
+    from alp.reproduce.launch import drop_published
+    from alp.reproduce.node import write_json
+    from alp.reproduce.report import flat, sync_node
+
+    p = Planner("smoke", 1, tmp_path / "cache").plan(["T3"], {"scratch", "rnd_alp"})
+    results = tmp_path / "results"
+    (results / "nodes").mkdir(parents=True)
+    target = next(n for n in p.nodes if n.startswith("evaluate/detect/rnd_alp@rnd_alp/") and n.endswith("/test"))
+    for name, n in p.nodes.items():
+        if name != target:
+            write_json({"key": n.key, "name": name, "summary": {"x": 1}, "finished": "t0"},
+                       results / "nodes" / f"{flat(name)}.json")
+    sub, dropped = drop_published(p, results)
+    need, stack = set(), [target]
+    while stack:
+        need.add(name := stack.pop())
+        stack.extend(p.nodes[name].deps)
+    assert set(sub.nodes) == need and set(dropped) == set(p.nodes) - need
+    assert {"pretrain/rnd_alp/s0", "eval/test"} <= need and "eval/train" not in need
+    assert all(set(sub.nodes[n].deps) <= set(sub.nodes) for n in sub.nodes) and sub.rows == p.rows
+
+    stale = "pretrain/rnd_alp/s0"  # published under an older key: its dependants are not enough to keep it out
+    write_json({"key": p.nodes[target].key}, results / "nodes" / f"{flat(target)}.json")
+    write_json({"key": "0" * 16}, results / "nodes" / f"{flat(stale)}.json")
+    sub, _ = drop_published(p, results)
+    assert set(sub.nodes) == {stale}
+
+    node = p.nodes["eval/test"]  # the cache's rerun of a kept node: recorded once, a differing summary said
+    import alp.reproduce.node as N
+
+    rerun = {"key": node.key, "summary": {"x": 2}, "finished": "t1", "machine": {}}
+    monkeypatch.setattr(N, "read_result", lambda d, key: dict(rerun) if key == node.key else None)
+    for _ in range(2):
+        assert sync_node("eval/test", {"key": node.key, "dir": node.dir}, tmp_path / "cache", results, True)
+    pub = json.loads((results / "nodes" / "eval__test.json").read_text())
+    assert pub["summary"] == {"x": 1} and pub["reruns"] == [{"finished": "t1", "machine": {}, "same_summary": False}]
+    assert capsys.readouterr().err.count("eval/test reran under its published key") == 1
+
+
 def test_paired_differences_known_answer():
     from alp.reproduce.report import paired
 

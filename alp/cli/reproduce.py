@@ -126,6 +126,13 @@ def run_reproduce(args) -> int:
         to_run = restrict_to_seeds(plan, run_seeds)
     else:
         to_run = plan
+    if args.keep_published:  # go on from the published nodes, even with an empty cache
+        from alp.reproduce.launch import drop_published
+
+        to_run, dropped = drop_published(to_run, results)
+        if dropped:
+            print(f"alp reproduce: {len(dropped)} node(s) published in {results} under the same key, with every "
+                  f"node that reads them, are not rerun (--keep-published)")
     if args.dry_run:
         from alp.reproduce.launch import check_cache
 
@@ -197,7 +204,8 @@ def add_commands(sub) -> None:
                         "rebuild the report (e.g. a grid run elsewhere, published into docs/)")
     p.add_argument("--keep-published", action="store_true",
                    help="leave the nodes --results already holds under the same key (a seed published from "
-                        "another machine) instead of replacing them with this cache's rerun")
+                        "another machine or session) instead of replacing them with this cache's rerun, and do "
+                        "not rerun them unless a node that reads their files is not published yet")
     p.add_argument("--jobs", type=int, default=1,
                    help="cores for the nodes run at once: a node takes one, a pretraining as many as its "
                         "update's threads (2 at the cpu scales), so --jobs 2 runs two fine-tunes or one "

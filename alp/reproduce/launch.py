@@ -23,6 +23,7 @@ A node that fails does not stop the others; the nodes below it are skipped.
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import graphlib
 import json
 import multiprocessing as mp
@@ -254,8 +255,41 @@ def restrict_to_seeds(plan: Plan, seeds: set[int]) -> Plan:
         if name not in keep:
             keep.add(name)
             stack.extend(plan.nodes[name].deps)
-    return Plan(plan.scale, plan.seeds, plan.tables, {n: v for n, v in plan.nodes.items() if n in keep},
-                plan.rows, plan.methods)
+    return dataclasses.replace(plan, nodes={n: v for n, v in plan.nodes.items() if n in keep})
+
+
+def published_key(results: Path, name: str) -> str | None:
+    """The key under which ``results/nodes/`` holds node ``name``'s result, or None."""
+    from alp.reproduce.report import flat
+
+    try:
+        return json.loads((Path(results) / "nodes" / f"{flat(name)}.json").read_text()).get("key")
+    except (OSError, ValueError, AttributeError):
+        return None  # missing or unreadable: not published
+
+
+def drop_published(plan: Plan, results: Path) -> tuple[Plan, list[str]]:
+    """(the part of ``plan`` left to run, the nodes left out): a node is left out when ``results``
+    holds its result under the same key and every node of the plan that reads its files is left
+    out too. So a seed cut short by a session's end goes on in a session whose cache is gone,
+    node by node: a published pretraining reruns only while a fine-tune of it is not published.
+
+    Nodes are visited dependants first (reverse topological order), so a node's dependants are
+    decided before it. A node left in keeps every dependency it has."""
+    dependants: dict[str, list[str]] = {n: [] for n in plan.nodes}
+    for name, n in plan.nodes.items():
+        for d in n.deps:
+            if d in dependants:
+                dependants[d].append(name)
+    order = list(graphlib.TopologicalSorter({n: plan.nodes[n].deps for n in plan.nodes}).static_order())
+    dropped: set[str] = set()
+    for name in reversed(order):
+        if name not in plan.nodes:
+            continue  # a dependency outside this (restricted) plan
+        if published_key(results, name) == plan.nodes[name].key and all(d in dropped for d in dependants[name]):
+            dropped.add(name)
+    kept = {n: v for n, v in plan.nodes.items() if n not in dropped}
+    return dataclasses.replace(plan, nodes=kept), [n for n in plan.nodes if n in dropped]
 
 
 def _run_local(plan: Plan, cache: Path, jobs: int, done: dict[str, bool], summary: RunSummary, log,

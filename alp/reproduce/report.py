@@ -13,6 +13,7 @@ import csv
 import json
 import os
 import shutil
+import sys
 from pathlib import Path
 
 from alp.fileio import atomic_write_text
@@ -53,10 +54,12 @@ def sync_node(name: str, node: dict, cache: Path, results: Path, keep_published:
     published = results / "nodes" / f"{flat(name)}.json"
     if keep_published and published.is_file():  # checked first: a kept node needs no cache read
         try:
-            if json.loads(published.read_text()).get("key") == node["key"]:
-                return True
+            pub = json.loads(published.read_text())
         except (OSError, ValueError):
-            pass  # unreadable: replace it
+            pub = None  # unreadable: replace it
+        if isinstance(pub, dict) and pub.get("key") == node["key"]:
+            note_rerun(name, pub, read_result(cache / node["dir"], node["key"]), published)
+            return True
     res = read_result(cache / node["dir"], node["key"])
     if res is None:
         return False
@@ -68,6 +71,25 @@ def sync_node(name: str, node: dict, cache: Path, results: Path, keep_published:
             shutil.copyfile(src, results / "figures" / f"{flat(name)}-{f}")
     write_json(res, results / "nodes" / f"{flat(name)}.json")
     return True
+
+
+def note_rerun(name: str, pub: dict, res: dict | None, published: Path) -> None:
+    """Record in a kept published node that this cache reran it (a later session needed its files
+    for a node not yet published), and whether the rerun's summary matched. A pretraining that
+    reruns differently would pair the new fine-tunes with other data than the published ones, so a
+    mismatch is also said on stderr."""
+    from alp.reproduce.node import write_json
+
+    if res is None or res.get("finished") in (pub.get("finished"), *[r.get("finished") for r in pub.get("reruns", [])]):
+        return  # not rerun here, or recorded already
+    same = res.get("summary") == pub.get("summary")
+    pub.setdefault("reruns", []).append({"finished": res.get("finished"), "machine": res.get("machine"),
+                                          "same_summary": same})
+    write_json(pub, published)
+    if not same:
+        print(f"alp reproduce: warning: {name} reran under its published key, but its summary differs from the "
+              f"published one; nodes run on the rerun read other files than the published ones did",
+              file=sys.stderr, flush=True)
 
 
 def sync_results(plan_json: dict, cache: Path, results: Path, run: dict | None = None,
