@@ -200,3 +200,29 @@ def test_vector_labels_are_read_lazily_and_match_the_single_env(env_factory):
         assert stale["depth"].shape == (1, 120, 160)
     finally:
         venv.close()
+
+
+def test_the_field_of_view_precheck_skips_renders_and_changes_no_image(tmp_path, monkeypatch):
+    """``collect_eval``'s precheck leaves out the renders of draws with no labelled thing in view.
+    On MAP16 (sparse: ~19 draws per image) it writes the same images, depth maps and annotations
+    as rendering every draw, with fewer renders. An exact check, on the real simulator."""
+    from alp.data.collect_eval import collect_eval
+    from alp.envs.doom_env import DoomEnv
+
+    renders = []
+    reset = DoomEnv.reset
+    monkeypatch.setattr(DoomEnv, "reset", lambda self, **kw: (renders.append(1), reset(self, **kw))[1])
+    out = {}
+    for precheck in (False, True):
+        renders.clear()
+        d = collect_eval({}, ["freedoom2:MAP16"], 4, tmp_path / str(precheck), seed=7, progress=False,
+                         precheck=precheck)
+        out[precheck] = (len(renders), d)
+    (full, a), (fewer, b) = out[False], out[True]
+    assert fewer < full
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.suffix in (".png", ".npy", ".npz",
+                                                                                            ".json", ".jsonl"))
+    assert len(files) >= 8 and files == sorted(p.relative_to(b) for p in b.rglob("*") if p.is_file()
+                                               and p.suffix in (".png", ".npy", ".npz", ".json", ".jsonl"))
+    differ = [str(f) for f in files if (a / f).read_bytes() != (b / f).read_bytes()]
+    assert differ == [], differ

@@ -154,6 +154,30 @@ class MapGeometry:
             self._things = np.array(t, dtype=np.float64).reshape(-1, 3)
         return self._things
 
+    def may_see_a_labelled_thing(self, x: float, y: float, heading_deg: float, half_fov_deg: float = 45.0,
+                                 thing_radius: float = 96.0, slack_deg: float = 5.0) -> bool:
+        """False only when no labelled thing of the map's start (a protocol category) lies in the
+        horizontal field of view from (x, y) looking along ``heading_deg`` (degrees, 0 = +x,
+        counter-clockwise, as the engine's angle).
+
+        The cone is 90 degrees (ViZDoom at 4:3), widened for each thing by its angular half-width
+        at ``thing_radius`` map units (more than any category's sprite) and by ``slack_deg`` for a
+        monster's first tics. Walls are not looked at, so True means "render and see". For
+        ``collect_eval``: a draw this rejects would have shown no labelled thing, so skipping its
+        render changes no image (tests/test_eval_collection.py checks it on real scenes)."""
+        if getattr(self, "_labelled_xy", None) is None:
+            from alp.protocol import category_of
+
+            xy = [(tx, ty) for n, tx, ty in self.objects if category_of(n) is not None]
+            self._labelled_xy = np.array(xy, dtype=np.float64).reshape(-1, 2)
+        if len(self._labelled_xy) == 0:
+            return False
+        dx, dy = self._labelled_xy[:, 0] - x, self._labelled_xy[:, 1] - y
+        d = np.hypot(dx, dy)
+        off = np.abs((np.degrees(np.arctan2(dy, dx)) - heading_deg + 180.0) % 360.0 - 180.0)
+        widen = np.degrees(np.arcsin(np.minimum(1.0, thing_radius / np.maximum(d, 1e-9))))
+        return bool(np.any(off <= half_fov_deg + widen + slack_deg))
+
     def _sector_boxes(self) -> np.ndarray:
         """[S, 4] (x0, y0, x1, y1) of each sector's lines."""
         if getattr(self, "_bb", None) is None:
