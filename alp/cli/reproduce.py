@@ -130,7 +130,7 @@ def run_reproduce(args) -> int:
         from alp.reproduce.launch import drop_published
 
         to_run, dropped = drop_published(to_run, results)
-        if dropped:
+        if dropped and not args.publish_only:
             print(f"alp reproduce: {len(dropped)} node(s) published in {results} under the same key, with every "
                   f"node that reads them, are not rerun (--keep-published)")
     if args.dry_run:
