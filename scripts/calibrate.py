@@ -55,6 +55,10 @@ POINTS: dict[str, tuple[str, list[str]]] = {
     # the number of labelled images: a fixed subset of the training set (SUBSETS), the same steps
     "d-s4000-n1000": ("detect", ["train.max_steps=4000", "train.val_every=1000"]),
     "d-s4000-n2000": ("detect", ["train.max_steps=4000", "train.val_every=1000"]),
+    # d-s8000 on 3,325 uniform views (133 per train scene: the size of cpu-long seed 0's 3,316 agent
+    # frames), scored on the cpu-long evaluation sets (2,500 images each) against that seed's From
+    # Scratch row: the same size and recipe, another domain of training frames
+    "d-s8000-n3325": ("detect", ["train.max_steps=8000", "train.val_every=1000"]),
     "depth-s1500": ("depth", ["train.max_steps=1500"]),
     "depth-s6000": ("depth", ["train.max_steps=6000", "train.val_every=1000"]),
     "depth-s6000-silog": ("depth", ["train.max_steps=6000", "train.val_every=1000", "train.loss=silog"]),
@@ -67,7 +71,7 @@ SUBSETS = {"d-s4000-n1000": 1000, "d-s4000-n2000": 2000}
 ORDER = ["d-s2000", "d-s4000-lean", "depth-s1500", "d-s8000", "d-s4000", "depth-s6000", "d-s4000-w0.25",
          "d-s4000-anchors4", "d-s8000-lean", "d-s4000-lr0.04", "d-s800", "d-s4000-gn", "d-s2000-b8",
          "depth-s6000-silog", "d-s16000", "d-s4000-up2", "d-s4000-bf16", "d-s4000-n1000",
-         "d-s4000-n2000", "depth-s6000-l2"]
+         "d-s4000-n2000", "depth-s6000-l2", "d-s8000-n3325"]
 assert sorted(ORDER) == sorted(POINTS)
 
 
