@@ -484,6 +484,40 @@ def test_paired_differences_known_answer():
     assert paired({0: 3.0}, {0: 1.0}, sign=-1)["diffs"] == [-2.0] and paired({0: 1.0}, {1: 1.0}, 1) is None
 
 
+def test_report_breaks_a_detection_comparison_down_by_category(tmp_path):
+    """The per-category section from made-up node results (a unit test of the report's arithmetic):
+    each category's AP50 means, its difference paired by seed with its std, and the evaluation
+    sets' instance counts; a seed that only one row finished is left out of both means."""
+    from alp.reproduce.graph import plan_to_json
+    from alp.reproduce.node import write_json
+    from alp.reproduce.report import build_report, flat
+
+    plan = Planner("smoke", 3, tmp_path / "cache").plan(["T3"], {"scratch", "rnd_alp"})
+    results = tmp_path / "results"
+    (results / "nodes").mkdir(parents=True)
+    write_json(plan_to_json(plan), results / "plan.json")
+
+    def put(name: str, summary: dict) -> None:
+        write_json({"name": name, "kind": name.split("/")[0], "key": plan.nodes[name].key, "summary": summary,
+                    "seconds": 1.0, "cpu_seconds": 1.0, "finished": "now", "machine": {"host": "h", "cores": 2}},
+                   results / "nodes" / f"{flat(name)}.json")
+
+    for split, n in (("train", 7), ("test", 9)):
+        put(f"eval/{split}", {"images": 10, "objects_per_category": {"imp": n}})
+    imp = {("rnd_alp", 0): 50.0, ("rnd_alp", 1): 40.0, ("rnd_alp", 2): 99.0, ("scratch", 0): 30.0,
+           ("scratch", 1): 36.0}  # scratch's seed 2 did not finish
+    for (rep, seed), ap in imp.items():
+        for split in ("train", "test"):
+            put(f"evaluate/detect/{rep}@rnd_alp/s{seed}/{split}",
+                {"metrics": {"box_ap50": ap, "mask_ap50": ap, "box_ap50_per_category": {"imp": ap}}})
+    text = build_report(results)[0].read_text()
+    assert "## Per category: where each comparison's detection difference comes from" in text
+    assert "**T3: RND-ALP against From Scratch**" in text
+    row = next(ln for ln in text.splitlines() if ln.startswith("| imp |"))
+    # means over seeds 0 and 1: 45.0 and 33.0; differences 20 and 4: +12.0 ± 11.3 (std of [20, 4])
+    assert row == "| imp | 7 | 45.0 | 33.0 | +12.0 ± 11.3 (2 seeds) | 9 | 45.0 | 33.0 | +12.0 ± 11.3 (2 seeds) |"
+
+
 def test_report_of_the_published_cpu_seeds_pairs_each_comparison_and_draws_it(tmp_path):
     """--report-only on a copy of the committed docs/results-cpu (3 seeds): every comparison line
     gives its paired difference over 3 seeds, and each table with comparisons has its figure."""

@@ -178,6 +178,16 @@ class Results:
                 out[s] = float(v)
         return out
 
+    def per_category(self, row: dict, split: str) -> dict[int, dict[str, float]]:
+        """seed -> {category: box AP50} of one detection row and split (seeds that finished only)."""
+        out = {}
+        for s in range(self.plan["seeds"]):
+            res = self.nodes.get(row["evaluate"].get(f"detect/{split}/{s}", ""))
+            cats = (res or {}).get("summary", {}).get("metrics", {}).get("box_ap50_per_category")
+            if cats:
+                out[s] = {k: float(v) for k, v in cats.items() if v is not None}
+        return out
+
     def interval(self, row: dict, column: str, split: str) -> tuple[float, float] | None:
         """Seed 0's per-image bootstrap 95 % interval of this cell, where its evaluation recorded one."""
         task, key, _, _ = T.COLUMNS[column]
@@ -251,6 +261,58 @@ def table_section(res: Results, table: T.Table) -> list[str]:
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", *ordering_lines(res, table, rows), ""] if table.comparisons else [""]
     return lines
+
+
+def category_section(res: Results) -> list[str]:
+    """Box AP50 per category for every comparison of the detection tables (after the tables, so
+    that they stay short)."""
+    body = []
+    for tid in res.plan["tables"]:
+        table = T.TABLES[tid]
+        if "ObjDet" in table.columns and table.comparisons:
+            body += category_lines(res, table, res.plan["rows"].get(tid, []))
+    if not body:
+        return []
+    return ["## Per category: where each comparison's detection difference comes from", "",
+            "*Box AP50 of each category, mean over the seeds that both rows finished; the difference is paired "
+            "by seed, ± its std over seeds. A category's AP50 rests on its own instances only (the evaluation "
+            "sets' counts are shown), so a rare category's difference is noisier than the table's.*", "", *body]
+
+
+def category_lines(res: Results, table: T.Table, rows: list[dict]) -> list[str]:
+    """Box AP50 per category for each of ``table``'s comparisons: which objects a difference comes from."""
+    entries = {e["label"]: e for e in rows}
+    counts = {split: ((res.nodes.get(f"eval/{split}") or {}).get("summary", {}).get("objects_per_category") or {})
+              for split in table.splits}
+    out: list[str] = []
+    for a, b in table.comparisons:
+        if a not in entries or b not in entries:
+            continue
+        per = {split: (res.per_category(entries[a], split), res.per_category(entries[b], split))
+               for split in table.splits}
+        cats = sorted({c for pa, pb in per.values() for d in (*pa.values(), *pb.values()) for c in d})
+        if not cats or not any(set(pa) & set(pb) for pa, pb in per.values()):
+            continue
+        head = ["category"]
+        for split in table.splits:
+            lab = T.SPLIT_LABELS[split]
+            head += [f"{lab} instances", f"{lab} {a}", f"{lab} {b}", f"{lab} {a} − {b}"]
+        out += [f"**{table.id}: {a} against {b}**", "",
+                "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for c in cats:
+            cells = [c]
+            for split in table.splits:
+                pa, pb = per[split]
+                both = {s for s, d in pa.items() if c in d} & {s for s, d in pb.items() if c in d}
+                va, vb = {s: pa[s][c] for s in both}, {s: pb[s][c] for s in both}
+                pr = paired(va, vb, 1)
+                ma, mb = mean_std(list(va.values()))[0], mean_std(list(vb.values()))[0]
+                diff = "—" if pr is None else f"{pr['mean'] if abs(pr['mean']) >= 0.05 else 0.0:+.1f}" + (f" ± {pr['std']:.1f}" if pr["std"] else "") + \
+                    (f" ({len(pr['seeds'])} seeds)" if len(pr["seeds"]) > 1 else "")
+                cells += [str(counts[split].get(c, "—")), _fmt(ma, "ObjDet"), _fmt(mb, "ObjDet"), diff]
+            out.append("| " + " | ".join(cells) + " |")
+        out.append("")
+    return out
 
 
 def ordering_lines(res: Results, table: T.Table, rows: list[dict]) -> list[str]:
@@ -487,7 +549,7 @@ def build_report(results: Path) -> tuple[Path, Path]:
             lines += probe_section(res)
         else:
             lines += table_section(res, T.TABLES[tid])
-    lines += methods_section(res) + [""] + predictions_section(res) + [""] + timing_section(res)
+    lines += category_section(res) + methods_section(res) + [""] + predictions_section(res) + [""] + timing_section(res)
     text = "\n".join(lines)
     md = Path(results) / "report.md"
     _write(md, text)
