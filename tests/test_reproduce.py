@@ -475,6 +475,39 @@ def test_keep_published_leaves_out_published_nodes_unless_an_unpublished_node_re
     assert capsys.readouterr().err.count("eval/test reran under its published key") == 1
 
 
+def test_keep_published_keeps_the_published_rows_a_smaller_run_does_not_hold(tmp_path):
+    """Going on with one row (`--only T1 P --methods rnd --keep-published`) must not drop the published
+    T3 rows from the report: the published plan's tables, rows, probes, methods and nodes stay, in
+    their order, and the new run's entries replace their own. Another seed count is not merged."""
+    from alp.reproduce.graph import plan_to_json
+    from alp.reproduce.node import write_json
+    from alp.reproduce.report import merge_plans
+
+    planner = Planner("smoke", 2, tmp_path / "cache")
+    full = plan_to_json(planner.plan(["T1", "T3", "P"], {"rnd", "rnd_alp", "scratch"}))
+    part = plan_to_json(planner.plan(["T1", "P"], {"rnd"}))
+    assert [r["label"] for r in part["rows"]["T1"]] == ["RND"] and "T3" not in part["tables"]
+    results = tmp_path / "results"
+    results.mkdir()
+    assert merge_plans(results, part) == part  # nothing published yet
+    write_json(full, results / "plan.json")
+    merged = merge_plans(results, part)
+    assert merged["tables"] == full["tables"] == ["T1", "T3", "P"]
+    assert {t: [r["label"] for r in rs] for t, rs in merged["rows"].items()} == \
+        {t: [r["label"] for r in rs] for t, rs in full["rows"].items()}
+    assert [p["label"] for p in merged["probes"]] == [p["label"] for p in full["probes"]]
+    assert set(merged["nodes"]) == set(full["nodes"]) and set(merged["methods"]) == set(full["methods"])
+    assert merged == full  # the same planner: every entry the run holds equals the published one
+    moved = json.loads(json.dumps(part))  # the new run's own entries win over the published ones
+    moved["rows"]["T1"][0]["status"] = "new"
+    moved["nodes"]["pretrain/rnd/s0"]["key"] = "f" * 16
+    merged = merge_plans(results, moved)
+    assert merged["rows"]["T1"][0] == moved["rows"]["T1"][0] and merged["rows"]["T1"][1] == full["rows"]["T1"][1]
+    assert merged["nodes"]["pretrain/rnd/s0"]["key"] == "f" * 16
+    other = plan_to_json(Planner("smoke", 3, tmp_path / "cache").plan(["T1", "P"], {"rnd"}))
+    assert merge_plans(results, other) == other
+
+
 def test_paired_differences_known_answer():
     from alp.reproduce.report import paired
 

@@ -99,7 +99,7 @@ def _say_on_stop(results: Path):
 def run_reproduce(args) -> int:
     from alp.reproduce.graph import Planner, parse_overrides, plan_to_json
     from alp.reproduce.launch import run_plan
-    from alp.reproduce.report import build_report, scale_note, sync_node, sync_results
+    from alp.reproduce.report import build_report, merge_plans, scale_note, sync_node, sync_results
 
     # `--only T1 T3 detect.train.max_steps=20`: argparse gives the overrides to --only.
     args.overrides = [*[t for t in args.only or [] if "=" in t], *args.overrides]
@@ -148,9 +148,11 @@ def run_reproduce(args) -> int:
     check_writable_dir(results, "--results")
     t0 = time.time()
     plan_json = plan_to_json(plan)
+    keep = args.keep_published
+    if keep:  # the published rows this run does not hold stay in the report
+        plan_json = merge_plans(results, plan_json)
     # The plan first, then each node's small result as it finishes: an interrupted run's results
     # dir already holds what it finished (`--report-only` reports it).
-    keep = args.keep_published
     sync_results(plan_json, cache.resolve(), results, keep_published=keep)
     if args.publish_only:  # what the cache has finished, into --results, without running anything
         md, html = build_report(results)
@@ -205,7 +207,8 @@ def add_commands(sub) -> None:
     p.add_argument("--keep-published", action="store_true",
                    help="leave the nodes --results already holds under the same key (a seed published from "
                         "another machine or session) instead of replacing them with this cache's rerun, and do "
-                        "not rerun them unless a node that reads their files is not published yet")
+                        "not rerun them unless a node that reads their files is not published yet; the "
+                        "published plan's other tables and rows stay in the report")
     p.add_argument("--jobs", type=int, default=1,
                    help="cores for the nodes run at once: a node takes one, a pretraining as many as its "
                         "update's threads (2 at the cpu scales), so --jobs 2 runs two fine-tunes or one "

@@ -92,6 +92,30 @@ def note_rerun(name: str, pub: dict, res: dict | None, published: Path) -> None:
               file=sys.stderr, flush=True)
 
 
+def merge_plans(results: Path, new: dict) -> dict:
+    """The plan to publish under ``--keep-published``: ``new``, plus the tables, rows, probes, methods
+    and nodes of the plan published in ``results`` that ``new`` does not hold, so that running one row (``--only
+    T1 --methods rnd``) does not drop the other published rows from the report. ``new`` wins where
+    both hold an entry. A published plan of another scale or seed count is not merged: its rows'
+    per-seed entries would not match."""
+    published = _read_json(results / "plan.json")
+    if not isinstance(published, dict) or (published.get("scale"), published.get("seeds")) != (new["scale"], new["seeds"]):
+        return new
+
+    def by_label(old: list, fresh: list) -> list:  # the published order, new rows replacing theirs
+        fresh_by = {r["label"]: r for r in fresh}
+        out = [fresh_by.pop(r["label"], r) for r in old if isinstance(r, dict) and "label" in r]
+        return out + list(fresh_by.values())
+
+    order = list(T.TABLES)
+    tables = sorted({*published.get("tables", []), *new["tables"]},
+                    key=lambda t: order.index(t) if t in order else len(order))
+    rows = {t: by_label(published.get("rows", {}).get(t, []), new["rows"].get(t, [])) for t in tables}
+    return {**new, "tables": tables, "rows": rows, "probes": by_label(published.get("probes", []), new["probes"]),
+            "methods": {**published.get("methods", {}), **new["methods"]},
+            "nodes": {**published.get("nodes", {}), **new["nodes"]}}
+
+
 def sync_results(plan_json: dict, cache: Path, results: Path, run: dict | None = None,
                  keep_published: bool = False) -> None:
     """Copy each finished node's result into ``results``, with the plan (and the last run's summary)."""
