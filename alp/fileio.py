@@ -94,10 +94,10 @@ def atomic_write_text(path: str | os.PathLike, text: str, **kw) -> Path:
 
 
 def atomic_write_json(path: str | os.PathLike, obj: Any, *, indent: int | None = 1, newline: bool = True,
-                      mkdir: bool = False, **dumps_kw) -> Path:
+                      mkdir: bool = False, unique: bool = False, **dumps_kw) -> Path:
     """``json.dumps(obj, indent=indent, **dumps_kw)`` (plus a final newline) written atomically."""
     text = json.dumps(obj, indent=indent, **dumps_kw) + ("\n" if newline else "")
-    return atomic_write_text(path, text, mkdir=mkdir)
+    return atomic_write_text(path, text, mkdir=mkdir, unique=unique)
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike, *, mkdir: bool = True) -> Path:

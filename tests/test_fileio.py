@@ -49,3 +49,38 @@ def test_atomic_open_refuses_append(tmp_path):
     with pytest.raises(ValueError, match="'a'"):
         with atomic_open(tmp_path / "x", "a"):
             pass
+
+
+def _write_many(path: str, k: int) -> None:
+    from alp.reproduce.node import write_json
+
+    for i in range(200):
+        write_json({"writer": k, "i": i}, __import__("pathlib").Path(path))
+
+
+def test_two_processes_writing_one_reproduce_record_never_lose_the_rename(tmp_path, monkeypatch):
+    """Two `alp reproduce` runs on one cache both write last_run.json (CI failure of stop 38: the
+    second os.replace of a shared NAME.tmp found it gone). Exact check: the temporary name of a
+    reproduce record carries the writer's pid; then two processes writing the same file 200 times
+    each end with a whole record and no leftover temporary file."""
+    import multiprocessing as mp
+
+    from alp.reproduce import node
+
+    seen = []
+    real = os.replace
+    monkeypatch.setattr(os, "replace", lambda a, b: (seen.append(str(a)), real(a, b)))
+    node.write_json({"a": 1}, tmp_path / "last_run.json")
+    monkeypatch.undo()
+    assert seen == [str(tmp_path / f"last_run.json.{os.getpid()}.tmp")]
+
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=_write_many, args=(str(tmp_path / "shared.json"), k)) for k in (0, 1)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(120)
+    assert [p.exitcode for p in procs] == [0, 0]
+    rec = json.loads((tmp_path / "shared.json").read_text())
+    assert rec["i"] == 199 and rec["writer"] in (0, 1)
+    assert not list(tmp_path.glob("*.tmp"))

@@ -66,9 +66,12 @@ def machine() -> dict:
 
 
 def write_json(obj, path: Path) -> None:
+    """``obj`` as sorted JSON, atomically. The temporary name carries the pid: two ``alp
+    reproduce`` runs may share a cache (and write ``last_run.json``) or a results folder at
+    once, and with one shared ``NAME.tmp`` the second rename finds it gone (ENOENT)."""
     from alp.fileio import atomic_write_json
 
-    atomic_write_json(path, obj, indent=1, sort_keys=True, default=str)
+    atomic_write_json(path, obj, indent=1, sort_keys=True, default=str, unique=True)
 
 
 # ----------------------------------------------------------------------------- what a node serves

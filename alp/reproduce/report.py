@@ -426,7 +426,7 @@ def comparison_figure(res: Results, table: T.Table, comparisons: list[dict]) -> 
     (res.dir / "figures").mkdir(parents=True, exist_ok=True)
     from alp.fileio import atomic_path
 
-    with atomic_path(res.dir / rel) as tmp:
+    with atomic_path(res.dir / rel, unique=True) as tmp:
         fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
     return rel
@@ -588,4 +588,4 @@ def build_report(results: Path) -> tuple[Path, Path]:
 
 
 def _write(path: Path, text: str) -> None:
-    atomic_write_text(path, text)
+    atomic_write_text(path, text, unique=True)  # two runs may publish at once (see node.write_json)
