@@ -1,4 +1,6 @@
 """Contrastive ALP variants (appendix C): rnd_alp_cpc and crl_alp_simclr on the real simulator."""
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -6,6 +8,11 @@ import torch
 from alp.config import load_config
 from alp.rl.contrastive import MomentumEncoder, masked_info_nce
 from alp.rl.trainer import pretrain
+
+# The fall of the InfoNCE (nats) on fixed frames and views over 16 updates, measured on the AMD
+# EPYC VM, 2026-12-21: 0.34, 0.48, 0.51, 0.64 for seeds 0-3; with reward.lr=0 (PPO and the IDM
+# still train the backbone) 0.02 for seed 0.
+MARGIN = 0.2
 
 
 def test_momentum_update_is_the_moving_average():
@@ -52,13 +59,36 @@ def test_rnd_alp_cpc_cpc_loss_falls(tmp_path):
     assert np.median(acc[-4:]) > 5 * chance, acc
 
 
-def test_crl_alp_simclr_infonce_falls(tmp_path):
-    # 32 updates: over 16 the fall depends on the CPU's rounding (Intel VM, 2026-12-18: fitted fall
-    # 0.33; AMD EPYC VM, 2026-12-19: 0.11); over 32 the AMD VM's fitted fall is 0.59.
-    tr = _run("crl_alp_simclr", tmp_path, frames=2048)
-    loss = [m["reward/loss"] for m in tr.history]
-    # The fall of a least-squares line through all updates, not the first 3 against the last 3:
-    # an update's loss moves by ~0.3 with the frames its rollout found (on the Intel VM of
-    # 2026-12-18 the 3-vs-3 means fell by 0.20 while the fitted fall was 0.33, t = -2.5).
-    slope = np.polyfit(np.arange(len(loss)), loss, 1)[0]
-    assert slope * (len(loss) - 1) < -0.2, loss
+def _info_nce_on(model, frames, draws: int = 8) -> float:
+    """The mean InfoNCE of ``model`` (a copy: its passes move BatchNorm statistics) on ``frames``
+    ``[B, H, W, 3]`` over ``draws`` fixed pairs of views (generator seeds 0..draws-1)."""
+    m = copy.deepcopy(model)
+    out = []
+    with torch.no_grad():
+        for s in range(draws):
+            m.generator = torch.Generator().manual_seed(s)
+            out.append(float(m.loss(frames, None, None)["loss"]))
+    return float(np.mean(out))
+
+
+def test_crl_alp_simclr_infonce_falls(tmp_path, monkeypatch):
+    """The InfoNCE that trains the shared backbone falls on the frames of the first rollout,
+    scored with the same 8 pairs of views by the reward model before its first update and after
+    the last. Fixed frames and views: the loss logged per update moves by ~0.3 with the frames
+    each rollout finds, so its trend over 32 updates fell by 0.59 on one host, 0.33 on another
+    and 0.15 on a third (stop 38's CI failure); this comparison has no such term."""
+    from alp.rl.rewards import RewardTrainer
+
+    first: dict = {}
+    update = RewardTrainer.update
+
+    def spy(self, frames, feats, cache, generator=None):
+        if not first:
+            first["frames"] = frames.clone()
+            first["before"] = _info_nce_on(self.model, frames)
+        return update(self, frames, feats, cache, generator)
+
+    monkeypatch.setattr(RewardTrainer, "update", spy)
+    tr = _run("crl_alp_simclr", tmp_path)
+    after = _info_nce_on(tr.nets.reward_model, first["frames"])
+    assert after < first["before"] - MARGIN, (first["before"], after)
