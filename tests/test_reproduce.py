@@ -472,7 +472,16 @@ def test_keep_published_leaves_out_published_nodes_unless_an_unpublished_node_re
         assert sync_node("eval/test", {"key": node.key, "dir": node.dir}, tmp_path / "cache", results, True)
     pub = json.loads((results / "nodes" / "eval__test.json").read_text())
     assert pub["summary"] == {"x": 1} and pub["reruns"] == [{"finished": "t1", "machine": {}, "same_summary": False}]
-    assert capsys.readouterr().err.count("eval/test reran under its published key") == 1
+    err = capsys.readouterr().err
+    assert err.count("eval/test reran under its published key") == 1 and "bf16" not in err
+
+    # a rerun on a host without native bf16 of a node published from one with it: the cause is named
+    rerun.update(finished="t2", machine={"bf16": []})
+    write_json({**pub, "machine": {"bf16": ["avx512_bf16"]}}, results / "nodes" / "eval__test.json")
+    assert sync_node("eval/test", {"key": node.key, "dir": node.dir}, tmp_path / "cache", results, True)
+    assert "native bf16 flags: avx512_bf16; this one's: none" in capsys.readouterr().err
+    from alp.models.precision import cpu_bf16_flags
+    assert N.machine()["bf16"] == cpu_bf16_flags()  # what each node's record now says of its host
 
 
 def test_keep_published_keeps_the_published_rows_a_smaller_run_does_not_hold(tmp_path):

@@ -45,7 +45,13 @@ SERVED = 3
 
 
 def machine() -> dict:
-    """Host, CPU model and count, and the GPU if torch sees one."""
+    """Host, CPU model and count, the CPU's native bf16 flags, and the GPU if torch sees one.
+
+    ``bf16`` (a list of ``alp.models.precision.BF16_FLAGS``): with ``speed.bf16`` the update runs
+    in bf16 where it is non-empty and in fp32 elsewhere, so two hosts of one CPU family (an AVX2
+    "AMD EPYC" and a Zen 4 one) rerun a pretraining to different numbers."""
+    from alp.models.precision import cpu_bf16_flags
+
     cpu = platform.processor() or ""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -62,7 +68,7 @@ def machine() -> dict:
     except Exception:  # noqa: BLE001 - a broken CUDA set-up must not stop a CPU run
         pass
     return {"host": socket.gethostname(), "cpu": cpu, "cores": os.cpu_count(), "gpu": gpu,
-            "python": platform.python_version()}
+            "bf16": cpu_bf16_flags(), "python": platform.python_version()}
 
 
 def write_json(obj, path: Path) -> None:

@@ -88,8 +88,20 @@ def note_rerun(name: str, pub: dict, res: dict | None, published: Path) -> None:
     write_json(pub, published)
     if not same:
         print(f"alp reproduce: warning: {name} reran under its published key, but its summary differs from the "
-              f"published one; nodes run on the rerun read other files than the published ones did",
+              f"published one; nodes run on the rerun read other files than the published ones did"
+              f"{_bf16_difference(pub.get('machine') or {}, res.get('machine') or {})}",
               file=sys.stderr, flush=True)
+
+
+def _bf16_difference(published: dict, rerun: dict) -> str:
+    """A clause naming the likely cause of a differing rerun when the two machines' native bf16
+    flags differ (``speed.bf16`` then ran one update in bf16 and the other in fp32); else empty.
+    Records from before the flags were recorded say nothing."""
+    if "bf16" not in published or "bf16" not in rerun or published["bf16"] == rerun["bf16"]:
+        return ""
+    flags = lambda m: ", ".join(m["bf16"]) or "none"  # noqa: E731
+    return (f" (the published machine's native bf16 flags: {flags(published)}; this one's: {flags(rerun)}; "
+            "with speed.bf16 one update ran in bf16 and the other in fp32)")
 
 
 def merge_plans(results: Path, new: dict) -> dict:
