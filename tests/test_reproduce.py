@@ -560,6 +560,29 @@ def test_report_breaks_a_detection_comparison_down_by_category(tmp_path):
     assert row == "| imp | 7 | 45.0 | 33.0 | +12.0 ± 11.3 (2 seeds) | 9 | 45.0 | 33.0 | +12.0 ± 11.3 (2 seeds) |"
 
 
+def test_cost_per_seed_divides_by_the_seeds_that_ran(tmp_path):
+    """With seed 0 alone finished in a 3-seed plan, the report's cost of a seed is seed 0's (plus the
+    shared evaluation sets), not a third of it (the cpu-long report of 2026-12-21 said 172 min for a
+    seed of 515 CPU-minutes)."""
+    from alp.reproduce.graph import plan_to_json
+    from alp.reproduce.node import write_json
+    from alp.reproduce.report import build_report, flat
+
+    plan = Planner("smoke", 3, tmp_path / "cache").plan(["T3"], {"scratch", "rnd_alp"})
+    results = tmp_path / "results"
+    (results / "nodes").mkdir(parents=True)
+    write_json(plan_to_json(plan), results / "plan.json")
+    ap = {"metrics": {"box_ap50": 30.0, "mask_ap50": 30.0, "box_ap50_per_category": {"imp": 30.0}}}
+    for name, cpu in (("eval/train", 600.0), ("evaluate/detect/rnd_alp@rnd_alp/s0/test", 1800.0),
+                      ("evaluate/detect/scratch@rnd_alp/s0/test", 1200.0)):
+        summary = ap if name.startswith("evaluate") else {"images": 10, "objects_per_category": {"imp": 3}}
+        write_json({"name": name, "kind": name.split("/")[0], "key": plan.nodes[name].key, "summary": summary,
+                    "seconds": cpu, "cpu_seconds": cpu, "finished": "now", "machine": {"host": "h", "cores": 2}},
+                   results / "nodes" / f"{flat(name)}.json")
+    text = build_report(results)[0].read_text()
+    assert "CPU time per seed, over the 1 of 3 seed(s) with finished nodes: 60 min, i.e. at least 30 min" in text
+
+
 def test_report_of_the_published_cpu_seeds_pairs_each_comparison_and_draws_it(tmp_path):
     """--report-only on a copy of the committed docs/results-cpu (3 seeds): every comparison line
     gives its paired difference over 3 seeds, and each table with comparisons has its figure."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -517,11 +518,15 @@ def timing_section(res: Results) -> list[str]:
     lines.append(f"| all | {sum(len(v) for v in kinds.values())} | {sum(sum(v) for v in kinds.values()):.0f} | | "
                  f"{sum(sum(v) for v in cpu.values()):.0f} |")
     cores = {c for _, _, c, _ in machines if c}
-    if cpu and len(cores) == 1 and res.plan.get("seeds"):
-        per_seed = sum(sum(v) for v in cpu.values()) / res.plan["seeds"]
-        lines += ["", f"CPU time per seed: {per_seed / 60:.0f} min, i.e. at least {per_seed / 60 / min(cores):.0f} "
-                      f"min of wall time with all {min(cores)} cores busy (wall times above include waiting for "
-                      "cores shared with other jobs)."]
+    # Divide by the seeds that have finished nodes, not the plan's: while seed 0 alone has run, a
+    # division by 3 reported a third of its cost as the cost of a seed.
+    seeds = {int(m.group(1)) for n in res.nodes if (m := re.search(r"/s(\d+)(?:/|$)", n))}
+    if cpu and len(cores) == 1 and seeds:
+        per_seed = sum(sum(v) for v in cpu.values()) / len(seeds)
+        lines += ["", f"CPU time per seed, over the {len(seeds)} of {res.plan.get('seeds', len(seeds))} seed(s) with "
+                      f"finished nodes: {per_seed / 60:.0f} min, i.e. at least {per_seed / 60 / min(cores):.0f} "
+                      f"min of wall time with all {min(cores)} cores busy (the evaluation sets, which the seeds "
+                      "share, counted in; wall times above include waiting for cores shared with other jobs)."]
     lines += ["", "Machines: " + "; ".join(f"{h} ({cpu}, {c} cores{', ' + g if g else ''})"
                                             for h, cpu, c, g in machines) if machines else "Machines: —"]
     if res.run:
