@@ -187,10 +187,10 @@ def run_point(name: str, a) -> dict:
         part.write_text(json.dumps(done))
         (out / "train_done").touch()
     evals, eval_cpu = {}, 0.0
-    for split, data in (("train", a.eval_train), ("test", a.eval_test)):
+    for split, eval_dir in (("train", a.eval_train), ("test", a.eval_test)):
         js = out / f"eval_{split}.json"
         if not js.exists():
-            eval_cpu += run_child(alp("evaluate", str(out), "--split", split, "--data", data, "--out", str(js),
+            eval_cpu += run_child(alp("evaluate", str(out), "--split", split, "--data", eval_dir, "--out", str(js),
                                       "--threads", "1", "--no-progress"), log)
         evals[split] = json.loads(js.read_text())["metrics"]
     model_cfg = json.loads(json.dumps(__import__("yaml").safe_load((out / "config.yaml").read_text())))
