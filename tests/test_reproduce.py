@@ -583,6 +583,34 @@ def test_cost_per_seed_divides_by_the_seeds_that_ran(tmp_path):
     assert "CPU time per seed, over the 1 of 3 seed(s) with finished nodes: 60 min, i.e. at least 30 min" in text
 
 
+def test_machines_line_tells_hosts_apart_by_their_bf16_flags(tmp_path):
+    """Two 2-core "AMD EPYC" hosts of one name, one with avx512_bf16 and one without, ran a seed's
+    nodes to different numbers (speed.bf16); the report's "Machines" line lists them apart, with
+    their node counts, and says so of records from before the flags were kept."""
+    from alp.reproduce.graph import plan_to_json
+    from alp.reproduce.node import write_json
+    from alp.reproduce.report import build_report, flat
+
+    plan = Planner("smoke", 1, tmp_path / "cache").plan(["T3"], {"scratch", "rnd_alp"})
+    results = tmp_path / "results"
+    (results / "nodes").mkdir(parents=True)
+    write_json(plan_to_json(plan), results / "plan.json")
+    ap = {"metrics": {"box_ap50": 30.0, "mask_ap50": 30.0, "box_ap50_per_category": {"imp": 30.0}}}
+    epyc = {"host": "vm", "cpu": "AMD EPYC", "cores": 2, "gpu": None}
+    for name, bf16 in (("eval/train", ["avx512_bf16"]), ("eval/test", ["avx512_bf16"]),
+                       ("evaluate/detect/rnd_alp@rnd_alp/s0/test", []),
+                       ("evaluate/detect/scratch@rnd_alp/s0/test", None)):
+        summary = ap if name.startswith("evaluate") else {"images": 10, "objects_per_category": {"imp": 3}}
+        mc = dict(epyc) if bf16 is None else {**epyc, "bf16": bf16}
+        write_json({"name": name, "kind": name.split("/")[0], "key": plan.nodes[name].key, "summary": summary,
+                    "seconds": 60.0, "cpu_seconds": 60.0, "finished": "now", "machine": mc},
+                   results / "nodes" / f"{flat(name)}.json")
+    line = next(ln for ln in build_report(results)[0].read_text().splitlines() if ln.startswith("Machines:"))
+    assert line == ("Machines: vm (AMD EPYC, 2 cores, native bf16: avx512_bf16): 2 node(s); "
+                    "vm (AMD EPYC, 2 cores, no native bf16 (speed.bf16 runs fp32)): 1 node(s); "
+                    "vm (AMD EPYC, 2 cores, bf16 flags not recorded): 1 node(s)")
+
+
 def test_report_of_the_published_cpu_seeds_pairs_each_comparison_and_draws_it(tmp_path):
     """--report-only on a copy of the committed docs/results-cpu (3 seeds): every comparison line
     gives its paired difference over 3 seeds, and each table with comparisons has its figure."""

@@ -94,6 +94,14 @@ def note_rerun(name: str, pub: dict, res: dict | None, published: Path) -> None:
               file=sys.stderr, flush=True)
 
 
+def _bf16_words(flags: tuple | None) -> str:
+    """A machine's native bf16 flags for the report's "Machines" line (``None``: a record from
+    before ``machine()`` listed them)."""
+    if flags is None:
+        return "bf16 flags not recorded"
+    return f"native bf16: {', '.join(flags)}" if flags else "no native bf16 (speed.bf16 runs fp32)"
+
+
 def _bf16_difference(published: dict, rerun: dict) -> str:
     """A clause naming the likely cause of a differing rerun when the two machines' native bf16
     flags differ (``speed.bf16`` then ran one update in bf16 and the other in fp32); else empty.
@@ -507,7 +515,11 @@ def timing_section(res: Results) -> list[str]:
         if r.get("cpu_seconds") is not None:  # results before this field existed have none
             cpu.setdefault(r["kind"], []).append(r["cpu_seconds"])
         mc = r.get("machine", {})
-        machines[(mc.get("host"), mc.get("cpu"), mc.get("cores"), mc.get("gpu"))] = True
+        # The bf16 flags are part of a machine's identity here: hosts of one name and CPU model
+        # ("AMD EPYC") differ in them, and with speed.bf16 that changes a pretraining's numbers.
+        bf16 = tuple(mc["bf16"]) if isinstance(mc.get("bf16"), list) else None
+        key = (mc.get("host"), mc.get("cpu"), mc.get("cores"), mc.get("gpu"), bf16)
+        machines[key] = machines.get(key, 0) + 1
     lines = [TIMING_HEADING, "", "| part | nodes | wall total (s) | mean wall per node (s) | CPU total (s) |",
              "|---|---|---|---|---|"]
     for k in ("eval", "pretrain", "policy", "finetune", "evaluate", "probe"):
@@ -517,7 +529,7 @@ def timing_section(res: Results) -> list[str]:
                          f"{f'{sum(c):.0f}' if c else '—'} |")
     lines.append(f"| all | {sum(len(v) for v in kinds.values())} | {sum(sum(v) for v in kinds.values()):.0f} | | "
                  f"{sum(sum(v) for v in cpu.values()):.0f} |")
-    cores = {c for _, _, c, _ in machines if c}
+    cores = {c for _, _, c, _, _ in machines if c}
     # Divide by the seeds that have finished nodes, not the plan's: while seed 0 alone has run, a
     # division by 3 reported a third of its cost as the cost of a seed.
     seeds = {int(m.group(1)) for n in res.nodes if (m := re.search(r"/s(\d+)(?:/|$)", n))}
@@ -527,8 +539,9 @@ def timing_section(res: Results) -> list[str]:
                       f"finished nodes: {per_seed / 60:.0f} min, i.e. at least {per_seed / 60 / min(cores):.0f} "
                       f"min of wall time with all {min(cores)} cores busy (the evaluation sets, which the seeds "
                       "share, counted in; wall times above include waiting for cores shared with other jobs)."]
-    lines += ["", "Machines: " + "; ".join(f"{h} ({cpu}, {c} cores{', ' + g if g else ''})"
-                                            for h, cpu, c, g in machines) if machines else "Machines: —"]
+    lines += ["", "Machines: " + "; ".join(f"{h} ({cpu}, {c} cores{', ' + g if g else ''}, {_bf16_words(b)}): "
+                                            f"{n} node(s)" for (h, cpu, c, g, b), n in machines.items())
+              if machines else "Machines: —"]
     if res.run:
         lines += ["", f"Last run: {len(res.run.get('executed', []))} nodes run, {len(res.run.get('cached', []))} "
                       f"from the cache, {len(res.run.get('failed', {}))} failed, {len(res.run.get('skipped', []))} "
