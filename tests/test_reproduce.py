@@ -254,7 +254,8 @@ def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path, node_
     cache, results = tmp_path / "cache", tmp_path / "results"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen([sys.executable, "-m", "alp.cli", "reproduce", *ONE_ROW, "--node-start", node_start,
-                             "--cache", str(cache), "--results", str(results), *SMALL], env=env,
+                             "--cache", str(cache), "--results", str(results), *SMALL],
+                            env={**env, "ALP_NODE_HEARTBEAT_S": "0.2"},  # the killed attempt's time is counted
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 1200
     while not list(cache.glob("pretrain/*/run/checkpoint.pt")):  # pretraining is half way (update 4 of 8)
@@ -271,6 +272,63 @@ def test_sigkill_midway_then_restart_gives_the_same_report(grid, tmp_path, node_
     assert "pretrain/rnd_alp/s0" in run["executed"] and len(run["executed"]) + len(run["cached"]) == 7
     assert "| RND-ALP |" in _numbers(results / "report.md")
     assert _numbers(results / "report.md") == _numbers(results_ref / "report.md")
+    # The node's record counts both attempts: the killed one (up to its last heartbeat) and the one that finished.
+    rec = json.loads((pre / "result.json").read_text())
+    assert rec["attempts"] == 2 and len(rec["earlier_attempts"]) == 1
+    killed = rec["earlier_attempts"][0]
+    assert killed["seconds"] > 0 and killed["cpu_seconds"] > 0 and killed["pid"] != os.getpid()
+    assert rec["seconds_all_attempts"] == round(rec["seconds"] + killed["seconds"], 1)
+    assert rec["cpu_seconds_all_attempts"] == round(rec["cpu_seconds"] + killed["cpu_seconds"], 1)
+
+
+def _attempt_killed_midway(d: str) -> None:
+    """In a spawned process: an attempt that burns CPU until its ledger shows 0.3 s, then dies
+    without closing it (os._exit, as under SIGKILL)."""
+    import json as _json
+    from pathlib import Path as _Path
+
+    from alp.reproduce.node import ATTEMPTS, AttemptLedger
+
+    AttemptLedger(_Path(d), heartbeat=0.05)
+    while True:
+        sum(i * i for i in range(20_000))
+        try:
+            if _json.loads((_Path(d) / ATTEMPTS).read_text())["attempts"][-1]["seconds"] >= 0.3:
+                os._exit(0)
+        except (OSError, ValueError):
+            pass
+
+
+def test_attempt_ledger_counts_a_killed_attempt_and_the_one_that_finishes(tmp_path):
+    """attempts.json keeps a killed attempt's time up to its last heartbeat; the next attempt's
+    record adds it to its own, exactly; a damaged ledger counts from the attempt that finds it."""
+    import multiprocessing as mp
+
+    from alp.reproduce.node import ATTEMPTS, BOOKKEEPING, AttemptLedger, _add_earlier_attempts
+
+    assert ATTEMPTS in BOOKKEEPING  # not an output: a resumed node's outputs check ignores it
+    p = mp.get_context("spawn").Process(target=_attempt_killed_midway, args=(str(tmp_path),))
+    p.start()
+    p.join(120)
+    assert p.exitcode == 0
+    (killed,) = json.loads((tmp_path / ATTEMPTS).read_text())["attempts"]
+    assert killed["seconds"] >= 0.3 and killed["cpu_seconds"] > 0 and killed["pid"] == p.pid
+
+    ledger = AttemptLedger(tmp_path, heartbeat=3600)
+    earlier = ledger.close()
+    assert earlier == [killed]
+    assert json.loads((tmp_path / ATTEMPTS).read_text())["attempts"][0] == killed
+    res = {"seconds": 2.5, "cpu_seconds": 1.25}
+    _add_earlier_attempts(res, earlier)
+    assert res["attempts"] == 2 and res["earlier_attempts"] == [killed]
+    assert res["seconds_all_attempts"] == round(2.5 + killed["seconds"], 1)
+    assert res["cpu_seconds_all_attempts"] == round(1.25 + killed["cpu_seconds"], 1)
+
+    (tmp_path / ATTEMPTS).write_text("{not json")
+    assert AttemptLedger(tmp_path, heartbeat=3600).close() == []
+    res = {"seconds": 2.5, "cpu_seconds": 1.25}
+    _add_earlier_attempts(res, [])
+    assert res == {"seconds": 2.5, "cpu_seconds": 1.25, "attempts": 1}
 
 
 def _start_method_seen(q, restore: str | None) -> None:
@@ -576,11 +634,16 @@ def test_cost_per_seed_divides_by_the_seeds_that_ran(tmp_path):
     for name, cpu in (("eval/train", 600.0), ("evaluate/detect/rnd_alp@rnd_alp/s0/test", 1800.0),
                       ("evaluate/detect/scratch@rnd_alp/s0/test", 1200.0)):
         summary = ap if name.startswith("evaluate") else {"images": 10, "objects_per_category": {"imp": 3}}
-        write_json({"name": name, "kind": name.split("/")[0], "key": plan.nodes[name].key, "summary": summary,
-                    "seconds": cpu, "cpu_seconds": cpu, "finished": "now", "machine": {"host": "h", "cores": 2}},
-                   results / "nodes" / f"{flat(name)}.json")
+        rec = {"name": name, "kind": name.split("/")[0], "key": plan.nodes[name].key, "summary": summary,
+               "seconds": cpu, "cpu_seconds": cpu, "finished": "now", "machine": {"host": "h", "cores": 2}}
+        if name.startswith("evaluate/detect/scratch"):  # cut short once: its last attempt cost half of it
+            rec.update(seconds=cpu / 2, cpu_seconds=cpu / 2, attempts=2, seconds_all_attempts=cpu,
+                       cpu_seconds_all_attempts=cpu, earlier_attempts=[{"seconds": cpu / 2, "cpu_seconds": cpu / 2}])
+        write_json(rec, results / "nodes" / f"{flat(name)}.json")
     text = build_report(results)[0].read_text()
     assert "CPU time per seed, over the 1 of 3 seed(s) with finished nodes: 60 min, i.e. at least 30 min" in text
+    assert "| evaluate/detect/scratch@rnd_alp/s0/test | 1200.0 | 2 | now | h |" in text
+    assert "| eval/train | 600.0 | — | now | h |" in text
 
 
 def test_machines_line_tells_hosts_apart_by_their_bf16_flags(tmp_path):

@@ -35,3 +35,15 @@ def test_cpu_long_budgets_and_tables(tmp_path):
     full = plan.nodes["finetune/detect/scratch@rnd_alp/s0"]
     short = plan.nodes["finetune/detect/scratch@rnd_alp+T3Q/s0"]
     assert full.deps == short.deps and full.key != short.key
+
+
+def test_t4r_pairs_t1s_and_t4s_rnd_rows_and_runs_nothing_of_its_own(tmp_path):
+    """T4R sets T1's RND row beside T4's: the same nodes (same keys), so it costs nothing, and its
+    two fine-tunes read one dataset and differ only in their initial weights."""
+    both = Planner("cpu-long", 1, tmp_path).plan(["T1", "T4"], methods={"rnd", "rnd_alp"})
+    t4r = Planner("cpu-long", 1, tmp_path).plan(["T4R"], methods={"rnd", "rnd_alp"})
+    assert set(t4r.nodes) <= set(both.nodes)
+    assert all(t4r.nodes[n].key == both.nodes[n].key for n in t4r.nodes)
+    own, other = t4r.nodes["finetune/detect/rnd@rnd/s0"], t4r.nodes["finetune/detect/rnd_alp@rnd/s0"]
+    assert own.spec["data"] == other.spec["data"] and own.spec["init"] != other.spec["init"]
+    assert {k: v for k, v in own.spec.items() if k != "init"} == {k: v for k, v in other.spec.items() if k != "init"}

@@ -17,6 +17,11 @@ damaged files are kept aside in ``damaged-TIME/`` under the node's directory, an
 (``result["notes"]``, printed by the launcher) says so. Nodes finished before outputs.json
 existed get the same read-back check of their torch and JSON files instead, once: their
 outputs.json is written then.
+
+A node cut short (a session's end, a kill) and finished by a later attempt costs the time of
+every attempt. ``attempts.json`` keeps each attempt's wall and CPU seconds and its machine,
+rewritten every ``ALP_NODE_HEARTBEAT_S`` seconds (60 by default) while the attempt runs, so
+a SIGKILL loses at most that much of the count; the result record adds them up.
 """
 from __future__ import annotations
 
@@ -28,14 +33,16 @@ import platform
 import shutil
 import socket
 import sys
+import threading
 import time
 import zipfile
 from pathlib import Path
 
 RESULT = "result.json"
 OUTPUTS = "outputs.json"
+ATTEMPTS = "attempts.json"
 # Files of a node dir that are not its outputs: the launcher's and the node's own bookkeeping.
-BOOKKEEPING = frozenset({"node.json", RESULT, OUTPUTS, "log.txt", ".lock"})
+BOOKKEEPING = frozenset({"node.json", RESULT, OUTPUTS, ATTEMPTS, "log.txt", ".lock"})
 DAMAGED = "damaged-"  # prefix of the folders that keep damaged files aside
 # The folder each kind's command writes into (removed when the node starts over); the other
 # kinds write single files into the node dir, which a rerun replaces.
@@ -409,6 +416,61 @@ def _cpu_seconds() -> float:
                                                  resource.getrusage(resource.RUSAGE_CHILDREN)))
 
 
+class AttemptLedger:
+    """This attempt at a node, and the attempts before it, in ``d/attempts.json``.
+
+    Each entry: ``started`` (UTC), ``pid``, ``host``, ``bf16`` (the machine's native bf16 flags:
+    an attempt resumed on another CPU shows here), ``seconds`` and ``cpu_seconds`` so far. A
+    daemon thread rewrites the file every ``heartbeat`` seconds and :meth:`close` once more at
+    the end, so an attempt killed with SIGKILL is counted up to its last heartbeat. The ledger
+    is bookkeeping, not a result: a write that fails (a full disk) is skipped, never fatal."""
+
+    def __init__(self, d: Path, heartbeat: float | None = None):
+        self.path = d / ATTEMPTS
+        self.heartbeat = float(os.environ.get("ALP_NODE_HEARTBEAT_S", 60)) if heartbeat is None else heartbeat
+        try:
+            earlier = json.loads(self.path.read_text())["attempts"]
+            self.earlier = [a for a in earlier if isinstance(a, dict)]
+        except (OSError, ValueError, KeyError, TypeError):  # none yet, or damaged: count from here
+            self.earlier = []
+        mc = machine()
+        self.me = {"started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                   "pid": os.getpid(), "host": mc["host"], "bf16": mc["bf16"], "seconds": 0.0, "cpu_seconds": 0.0}
+        self.t0, self.c0 = time.time(), _cpu_seconds()
+        self._stop = threading.Event()
+        self._write()
+        self._thread = threading.Thread(target=self._beat, name="alp-attempt-ledger", daemon=True)
+        self._thread.start()
+
+    def _write(self) -> None:
+        self.me["seconds"] = round(time.time() - self.t0, 1)
+        self.me["cpu_seconds"] = round(_cpu_seconds() - self.c0, 1)
+        try:
+            write_json({"attempts": [*self.earlier, self.me]}, self.path)
+        except OSError:
+            pass
+
+    def _beat(self) -> None:
+        while not self._stop.wait(self.heartbeat):
+            self._write()
+
+    def close(self) -> list[dict]:
+        """Stop the heartbeat, write the last count; returns the attempts before this one."""
+        self._stop.set()
+        self._thread.join()
+        self._write()
+        return self.earlier
+
+
+def _add_earlier_attempts(res: dict, earlier: list[dict]) -> None:
+    """Put the attempts before this one in the result record, and the totals over all of them."""
+    res["attempts"] = 1 + len(earlier)
+    if earlier:
+        res["earlier_attempts"] = earlier
+        for k in ("seconds", "cpu_seconds"):
+            res[f"{k}_all_attempts"] = round(res[k] + sum(float(a.get(k, 0.0)) for a in earlier), 1)
+
+
 def run_node(cache: Path, node_dir: str) -> tuple[dict, bool]:
     """Run (or finish) the node in ``cache/node_dir``; returns (its result record, whether this
     call ran it: False when it was finished, and read back, already)."""
@@ -427,7 +489,11 @@ def run_node(cache: Path, node_dir: str) -> tuple[dict, bool]:
             print(f"node {node['name']}: {notes[-1]}", flush=True)
         started = _dt.datetime.now(_dt.timezone.utc)
         t0, c0 = time.time(), _cpu_seconds()
-        summary = RUNNERS[node["kind"]](d, node["spec"], notes)
+        ledger = AttemptLedger(d)
+        try:
+            summary = RUNNERS[node["kind"]](d, node["spec"], notes)
+        finally:  # a failure or a signal's exit still counts this attempt's time
+            earlier = ledger.close()
         files = summary.pop("files", [])
         outputs = record_outputs(d)
         # Pictures of seed 0 only go to the results dir (the report shows those); the rest stay in the cache.
@@ -439,6 +505,7 @@ def run_node(cache: Path, node_dir: str) -> tuple[dict, bool]:
                "started": started.isoformat(timespec="seconds"),
                "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), "machine": machine(),
                "outputs": outputs}
+        _add_earlier_attempts(res, earlier)
         if notes:
             res["notes"] = notes
         write_json(res, d / RESULT)

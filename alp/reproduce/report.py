@@ -94,6 +94,12 @@ def note_rerun(name: str, pub: dict, res: dict | None, published: Path) -> None:
               file=sys.stderr, flush=True)
 
 
+def _attempts_cell(r: dict) -> str:
+    """How many attempts a node's record counts; "—" for a record from before they were counted,
+    whose seconds are those of its last attempt only."""
+    return str(r["attempts"]) if "attempts" in r else "—"
+
+
 def _bf16_words(flags: tuple | None) -> str:
     """A machine's native bf16 flags for the report's "Machines" line (``None``: a record from
     before ``machine()`` listed them)."""
@@ -511,9 +517,10 @@ def timing_section(res: Results) -> list[str]:
     cpu: dict[str, list[float]] = {}
     machines = {}
     for r in res.nodes.values():
-        kinds.setdefault(r["kind"], []).append(r["seconds"])
+        # A node cut short and resumed costs every attempt (records before the ledger: the last only).
+        kinds.setdefault(r["kind"], []).append(r.get("seconds_all_attempts", r["seconds"]))
         if r.get("cpu_seconds") is not None:  # results before this field existed have none
-            cpu.setdefault(r["kind"], []).append(r["cpu_seconds"])
+            cpu.setdefault(r["kind"], []).append(r.get("cpu_seconds_all_attempts", r["cpu_seconds"]))
         mc = r.get("machine", {})
         # The bf16 flags are part of a machine's identity here: hosts of one name and CPU model
         # ("AMD EPYC") differ in them, and with speed.bf16 that changes a pretraining's numbers.
@@ -549,13 +556,15 @@ def timing_section(res: Results) -> list[str]:
                       f"launcher {res.run.get('launcher')})."]
         for n, msg in res.run.get("failed", {}).items():
             lines.append(f"- failed: {n}: {msg}")
-    lines += ["", "<details><summary>Every node</summary>", "", "| node | seconds | finished | host |",
-              "|---|---|---|---|"]
+    lines += ["", "<details><summary>Every node</summary>", "",
+              "| node | seconds (all attempts) | attempts | finished | host |", "|---|---|---|---|---|"]
     for name in res.plan["nodes"]:
         r = res.nodes.get(name)
-        lines.append(f"| {name} | {r['seconds']:.1f} | {r['finished']} | {r['machine'].get('host')} |" if r
-                     else f"| {name} | not finished | | |")
-    lines += ["", "</details>", ""]
+        lines.append(f"| {name} | {r.get('seconds_all_attempts', r['seconds']):.1f} | {_attempts_cell(r)} | "
+                     f"{r['finished']} | {r['machine'].get('host')} |" if r else f"| {name} | not finished | | | |")
+    lines += ["", "Attempts: a node cut short (a session's end, a kill) and resumed costs every attempt; "
+                  "\"—\" marks a record from before attempts were counted, whose seconds are its last attempt's.",
+              "", "</details>", ""]
     return lines
 
 

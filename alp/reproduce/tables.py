@@ -159,6 +159,16 @@ TABLES = {t.id: t for t in (
            Row("Map explorer (ANS)", "rnd_alp", "map_explorer", ("T4", "RND-ALP", "ANS")),
            Row("RND-ALP", "rnd_alp", "rnd_alp", ("T4", "RND-ALP", "RND-ALP"))),
           (("RND-ALP", "RND"), ("RND-ALP", "CRL"), ("RND-ALP", "Map explorer (ANS)"))),
+    # Not a table of the paper, but two of its rows side by side: T1's RND row (RND's representation
+    # on RND's data) and T4's RND row (RND-ALP's on the same data). Their fine-tunes share data, seed,
+    # order and augmentation draws, so their difference is the representation alone, which T1's
+    # comparison mixes with the data each agent collected. No node of its own: both are T1's and T4's.
+    Table("T4R", "The representation alone: RND-ALP's and RND's on RND's data (T4's RND row beside T1's)",
+          ("detect",),
+          (Row("RND", "rnd", "rnd", ("T1", "RND", "RND")), Row("RND-ALP", "rnd_alp", "rnd", ("T4", "RND-ALP", "RND"))),
+          (("RND-ALP", "RND"),),
+          note="alp's pairing of two of the paper's rows, not a table of the paper; the paper column is its T1 "
+               "RND row and its T4 RND row"),
     Table("T5", "Ablation: policy gradient only, IDM only (on RND-ALP data)", ("detect", "depth"),
           (_on_rnd_alp("rnd_alp_pg", "T5", "PG only", "RND-ALP PG only"),
            _on_rnd_alp("rnd_alp_idm", "T5", "IDM only", "RND-ALP IDM only"),
