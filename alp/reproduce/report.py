@@ -384,26 +384,30 @@ def ordering_lines(res: Results, table: T.Table, rows: list[dict]) -> list[str]:
                 va, vb = res.values(entries[a], c, table.splits)[split], res.values(entries[b], c, table.splits)[split]
                 ma, sa = mean_std(va)
                 mb, sb = mean_std(vb)
-                if pa is None or pb is None or ma is None or mb is None:
+                pr = paired(res.by_seed(entries[a], c, split), res.by_seed(entries[b], c, split), sign)
+                if pa is None or pb is None or ma is None or mb is None or pr is None:
                     continue
-                d_ours, d_paper = sign * (ma - mb), sign * (pa - pb)
+                # Over the seeds both rows finished: while seeds land one by one, a difference of the
+                # rows' own means would set one seed of a row against two of the other.
+                d_ours, d_paper = pr["mean"], sign * (pa - pb)
                 total += 1
                 ok = (d_ours > 0) == (d_paper > 0) and d_ours != 0
                 held += ok
                 ties += d_ours == 0
-                pr = paired(res.by_seed(entries[a], c, split), res.by_seed(entries[b], c, split), sign)
                 spread = pr["std"] if pr and pr["std"] else None  # the paired differences' spread over seeds
                 if spread and abs(pr["mean"]) > 2 * spread:
                     beyond += 1
                 dec = 3 if c == "DepEst" else 1
-                if pr and len(pr["seeds"]) > 1:
+                if len(pr["seeds"]) > 1:
                     same = sum((x > 0) == (d_paper > 0) and x != 0 for x in pr["diffs"])
                     sp = (f" ± {pr['std']:.{dec}f} paired over {len(pr['seeds'])} seeds, the paper's sign in "
                           f"{same}/{len(pr['seeds'])}")
+                elif max(len(va), len(vb)) > 1:  # one row is ahead: say which seed the difference is
+                    sp = f" (seed {pr['seeds'][0]} only, the one both rows finished)"
                 else:
                     sp = ""
                 comparisons.append({"a": a, "b": b, "split": split, "column": c, "ours": d_ours, "paper": d_paper,
-                                    "std": spread, "diffs": pr["diffs"] if pr else []})
+                                    "std": spread, "diffs": pr["diffs"]})
                 parts.append(f"{split} {c} {d_ours:+.{dec}f}{sp} "
                              f"(paper {d_paper:+.{dec}f})"
                              f"{'' if ok else ' =' if d_ours == 0 else ' ✗'}")
