@@ -649,7 +649,8 @@ def test_cost_per_seed_divides_by_the_seeds_that_ran(tmp_path):
 def test_a_comparison_pairs_the_seeds_both_rows_finished(tmp_path):
     """While seeds land one by one, scratch has seeds 0 and 1 and RND-ALP seed 0 only: the
     comparison is seed 0's paired difference (+10.0), not RND-ALP's mean against scratch's (+20.0),
-    and says which seed it is. The table's cells still show each row's own mean."""
+    and says which seed it is. The table's cells still show each row's own mean, and the bootstrap
+    interval (seed 0's) says whose it is where it stands beside a mean over seeds."""
     from alp.reproduce.graph import plan_to_json
     from alp.reproduce.node import write_json
     from alp.reproduce.report import build_report, flat
@@ -660,14 +661,16 @@ def test_a_comparison_pairs_the_seeds_both_rows_finished(tmp_path):
     write_json(plan_to_json(plan), results / "plan.json")
     for name, ap in (("evaluate/detect/rnd_alp@rnd_alp/s0/train", 40.0), ("evaluate/detect/scratch@rnd_alp/s0/train", 30.0),
                      ("evaluate/detect/scratch@rnd_alp/s1/train", 10.0)):
-        summary = {"metrics": {"box_ap50": ap, "mask_ap50": ap, "box_ap50_per_category": {"imp": ap}}}
+        summary = {"metrics": {"box_ap50": ap, "mask_ap50": ap, "box_ap50_per_category": {"imp": ap},
+                               "bootstrap": {"box_ap50": [ap - 2, ap + 2], "mask_ap50": [ap - 3, ap + 3]}}}
         write_json({"name": name, "kind": "evaluate", "key": plan.nodes[name].key, "summary": summary,
                     "seconds": 1.0, "cpu_seconds": 1.0, "finished": "now", "machine": {"host": "h", "cores": 2}},
                    results / "nodes" / f"{flat(name)}.json")
     text = build_report(results)[0].read_text()
     line = next(ln for ln in text.splitlines() if ln.startswith("  - RND-ALP vs From Scratch"))
     assert "train ObjDet +10.0 (seed 0 only, the one both rows finished) (paper +1.0)" in line
-    assert "| From Scratch | 20.0 ± 14.1 | 86.99 |" in text and "| RND-ALP | 40.0 (1/2) | 87.95 |" in text
+    assert "| From Scratch | 20.0 ± 14.1 seed 0 [28.0, 32.0] | 86.99 |" in text
+    assert "| RND-ALP | 40.0 (1/2) [38.0, 42.0] | 87.95 |" in text
 
 
 def test_machines_line_tells_hosts_apart_by_their_bf16_flags(tmp_path):

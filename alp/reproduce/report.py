@@ -302,7 +302,10 @@ def table_section(res: Results, table: T.Table) -> list[str]:
             for c in table.columns:
                 ci = res.interval(entry, c, split)
                 dec = 3 if c == "DepEst" else 1
-                cells.append(_cell(vals[c][split], c, seeds) + (f" [{ci[0]:.{dec}f}, {ci[1]:.{dec}f}]" if ci else ""))
+                # the interval is seed 0's alone: beside a mean over seeds it says whose it is
+                tag = "seed 0 " if len(vals[c][split]) > 1 else ""
+                cells.append(_cell(vals[c][split], c, seeds)
+                             + (f" {tag}[{ci[0]:.{dec}f}, {ci[1]:.{dec}f}]" if ci else ""))
                 if table.paper:
                     cells.append(_fmt(_paper_value(res, table, row, split, c), c, paper=True))
         note = "" if entry["status"] == "ok" else entry["status"]
@@ -607,7 +610,9 @@ def build_report(results: Path) -> tuple[Path, Path]:
     done = len(res.nodes)
     lines = [f"# alp reproduce: scale {p['scale']}, {p['seeds']} seed(s)", "", scale_note(p["scale"]), "",
              f"Tables {', '.join(p['tables'])}; {done} of {len(p['nodes'])} nodes finished. Ours: mean ± std over "
-             "seeds (a count in brackets when fewer seeds finished); paper: the paper's number. AP50 in percent, "
+             "seeds (a count in brackets when fewer seeds finished); [a, b]: the per-image bootstrap 95 % interval of "
+             "seed 0's evaluation, how far the evaluation set's sample alone moves one seed's number (marked "
+             "\"seed 0\" beside a mean over seeds); paper: the paper's number. AP50 in percent, "
              "depth RMSE in metres (lower is better).", ""]
     for tid in p["tables"]:
         if T.TABLES[tid].probes:  # alp's frozen probes, not the paper's (alp.reproduce.probes)
