@@ -619,9 +619,10 @@ def test_report_breaks_a_detection_comparison_down_by_category(tmp_path):
 
 
 def test_cost_per_seed_divides_by_the_seeds_that_ran(tmp_path):
-    """With seed 0 alone finished in a 3-seed plan, the report's cost of a seed is seed 0's (plus the
-    shared evaluation sets), not a third of it (the cpu-long report of 2026-12-21 said 172 min for a
-    seed of 515 CPU-minutes)."""
+    """With part of seed 0 alone finished in a 3-seed plan, the report prices seed 0 by its own
+    nodes, says how many of them have finished, and keeps the shared evaluation sets apart; it
+    neither divides by the plan's seeds (the cpu-long report of 2026-12-21 said 172 min for a seed
+    of 515 CPU-minutes) nor calls a half-run seed a seed's cost."""
     from alp.reproduce.graph import plan_to_json
     from alp.reproduce.node import write_json
     from alp.reproduce.report import build_report, flat
@@ -641,9 +642,23 @@ def test_cost_per_seed_divides_by_the_seeds_that_ran(tmp_path):
                        cpu_seconds_all_attempts=cpu, earlier_attempts=[{"seconds": cpu / 2, "cpu_seconds": cpu / 2}])
         write_json(rec, results / "nodes" / f"{flat(name)}.json")
     text = build_report(results)[0].read_text()
-    assert "CPU time per seed, over the 1 of 3 seed(s) with finished nodes: 60 min, i.e. at least 30 min" in text
+    n0 = sum("/s0/" in n or n.endswith("/s0") for n in plan.nodes)
+    assert (f"CPU time by seed, all attempts counted: seed 0 50 min (2 of {n0} of its nodes so far). The nodes the "
+            "seeds share (the evaluation sets): 10 min. No seed has finished all of its nodes yet.") in text
     assert "| evaluate/detect/scratch@rnd_alp/s0/test | 1200.0 | 2 | now | h |" in text
     assert "| eval/train | 600.0 | — | now | h |" in text
+    # every other node of seed 0 finishes, at 60 CPU-s each: now seed 0 is a finished seed's cost
+    for name in plan.nodes:
+        if ("/s0/" in name or name.endswith("/s0")) and not (results / "nodes" / f"{flat(name)}.json").exists():
+            summary = ap if name.startswith("evaluate") else \
+                {"coverage_mean": 0.1, "coverage_sem": 0.0, "episodes": 1} if name.startswith("policy") else {}
+            write_json({"name": name, "kind": name.split("/")[0], "key": plan.nodes[name].key, "summary": summary,
+                        "seconds": 60.0, "cpu_seconds": 60.0, "finished": "now", "machine": {"host": "h", "cores": 2}},
+                       results / "nodes" / f"{flat(name)}.json")
+    text = build_report(results)[0].read_text()
+    total = (3000 + 60 * (n0 - 2)) / 60
+    assert (f"seed 0 {total:.0f} min ({n0} of {n0} of its nodes). The nodes the seeds share (the evaluation sets): "
+            f"10 min. A finished seed costs {total:.0f} min (mean over 1), i.e. at least {total / 2:.0f} min") in text
 
 
 def test_a_comparison_pairs_the_seeds_both_rows_finished(tmp_path):

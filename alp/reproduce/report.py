@@ -519,6 +519,48 @@ def predictions_section(res: Results) -> list[str]:
     return lines if len(lines) > 2 else lines + ["(none yet)"]
 
 
+def seed_cost_lines(res: Results, cores: int) -> list[str]:
+    """What a seed costs in CPU time (all attempts), seed by seed, with how many of its planned
+    nodes have finished: while seeds land one by one, a total divided by the seeds with any
+    finished node (as this line once did) priced a half-run seed as a whole one."""
+    def seed_of(name: str) -> int | None:
+        m = re.search(r"/s(\d+)(?:/|$)", name)
+        return int(m.group(1)) if m else None
+
+    def cpu_of(r: dict) -> float:
+        return float(r.get("cpu_seconds_all_attempts", r.get("cpu_seconds")) or 0.0)
+
+    planned: dict[int, int] = {}
+    for name in res.plan["nodes"]:
+        if (s := seed_of(name)) is not None:
+            planned[s] = planned.get(s, 0) + 1
+    spent: dict[int, float] = {}
+    done: dict[int, int] = {}
+    shared = 0.0
+    for name, r in res.nodes.items():
+        s = seed_of(name)
+        if s is None:
+            shared += cpu_of(r)
+        else:
+            spent[s] = spent.get(s, 0.0) + cpu_of(r)
+            done[s] = done.get(s, 0) + 1
+    if not spent:
+        return []
+    parts = [f"seed {s} {spent[s] / 60:.0f} min ({done[s]} of {planned.get(s, done[s])} of its nodes"
+             f"{'' if done[s] >= planned.get(s, 0) else ' so far'})" for s in sorted(spent)]
+    line = (f"CPU time by seed, all attempts counted: {'; '.join(parts)}. The nodes the seeds share (the "
+            f"evaluation sets): {shared / 60:.0f} min.")
+    full = [spent[s] for s in spent if done[s] >= planned.get(s, 0)]
+    if full:
+        per = sum(full) / len(full)
+        line += (f" A finished seed costs {per / 60:.0f} min (mean over {len(full)}), i.e. at least "
+                 f"{per / 60 / cores:.0f} min of wall time with all {cores} cores busy (wall times above "
+                 "include waiting for cores shared with other jobs).")
+    else:
+        line += " No seed has finished all of its nodes yet."
+    return [line]
+
+
 def timing_section(res: Results) -> list[str]:
     kinds: dict[str, list[float]] = {}
     cpu: dict[str, list[float]] = {}
@@ -544,15 +586,8 @@ def timing_section(res: Results) -> list[str]:
     lines.append(f"| all | {sum(len(v) for v in kinds.values())} | {sum(sum(v) for v in kinds.values()):.0f} | | "
                  f"{sum(sum(v) for v in cpu.values()):.0f} |")
     cores = {c for _, _, c, _, _ in machines if c}
-    # Divide by the seeds that have finished nodes, not the plan's: while seed 0 alone has run, a
-    # division by 3 reported a third of its cost as the cost of a seed.
-    seeds = {int(m.group(1)) for n in res.nodes if (m := re.search(r"/s(\d+)(?:/|$)", n))}
-    if cpu and len(cores) == 1 and seeds:
-        per_seed = sum(sum(v) for v in cpu.values()) / len(seeds)
-        lines += ["", f"CPU time per seed, over the {len(seeds)} of {res.plan.get('seeds', len(seeds))} seed(s) with "
-                      f"finished nodes: {per_seed / 60:.0f} min, i.e. at least {per_seed / 60 / min(cores):.0f} "
-                      f"min of wall time with all {min(cores)} cores busy (the evaluation sets, which the seeds "
-                      "share, counted in; wall times above include waiting for cores shared with other jobs)."]
+    if cpu and len(cores) == 1:
+        lines += ["", *seed_cost_lines(res, min(cores))]
     lines += ["", "Machines: " + "; ".join(f"{h} ({cpu}, {c} cores{', ' + g if g else ''}, {_bf16_words(b)}): "
                                             f"{n} node(s)" for (h, cpu, c, g, b), n in machines.items())
               if machines else "Machines: —"]
