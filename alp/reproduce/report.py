@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import re
 import shutil
 import sys
 from pathlib import Path
@@ -523,27 +522,17 @@ def seed_cost_lines(res: Results, cores: int) -> list[str]:
     """What a seed costs in CPU time (all attempts), seed by seed, with how many of its planned
     nodes have finished: while seeds land one by one, a total divided by the seeds with any
     finished node (as this line once did) priced a half-run seed as a whole one."""
-    def seed_of(name: str) -> int | None:
-        m = re.search(r"/s(\d+)(?:/|$)", name)
-        return int(m.group(1)) if m else None
+    from collections import Counter
 
-    def cpu_of(r: dict) -> float:
-        return float(r.get("cpu_seconds_all_attempts", r.get("cpu_seconds")) or 0.0)
+    from alp.reproduce.launch import node_seed  # -1: a node the seeds share (the evaluation sets)
 
-    planned: dict[int, int] = {}
-    for name in res.plan["nodes"]:
-        if (s := seed_of(name)) is not None:
-            planned[s] = planned.get(s, 0) + 1
+    planned = Counter(node_seed(n) for n in res.plan["nodes"])
+    done = Counter(node_seed(n) for n in res.nodes)
     spent: dict[int, float] = {}
-    done: dict[int, int] = {}
-    shared = 0.0
     for name, r in res.nodes.items():
-        s = seed_of(name)
-        if s is None:
-            shared += cpu_of(r)
-        else:
-            spent[s] = spent.get(s, 0.0) + cpu_of(r)
-            done[s] = done.get(s, 0) + 1
+        s = node_seed(name)
+        spent[s] = spent.get(s, 0.0) + float(r.get("cpu_seconds_all_attempts", r.get("cpu_seconds")) or 0.0)
+    shared = spent.pop(-1, 0.0)
     if not spent:
         return []
     parts = [f"seed {s} {spent[s] / 60:.0f} min ({done[s]} of {planned.get(s, done[s])} of its nodes"
