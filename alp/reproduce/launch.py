@@ -28,7 +28,6 @@ import graphlib
 import json
 import multiprocessing as mp
 import os
-import re
 import subprocess
 import sys
 import threading
@@ -38,7 +37,8 @@ from pathlib import Path
 
 from alp.errors import UserError
 from alp.reproduce.graph import Plan
-from alp.reproduce.node import SERVED, adopt_outputs, read_result, run_forked, served_result, write_json
+from alp.reproduce.node import (SERVED, adopt_outputs, node_seed, read_result, run_forked, served_result,
+                                write_json)
 
 LAUNCHERS = ("local", "ray")
 NODE_STARTS = ("auto", "forkserver", "fresh")
@@ -232,12 +232,6 @@ def node_cores(node, jobs: int) -> int:
     all), 1 for every other node, and at most ``jobs``."""
     threads = int(node.spec.get("threads", 1))
     return jobs if threads == 0 else max(1, min(threads, jobs))
-
-
-def node_seed(name: str) -> int:
-    """The seed in a node's name (``finetune/detect/rnd_alp@rnd/s1`` -> 1); -1 for shared nodes (eval sets)."""
-    m = re.search(r"/s(\d+)(?:/|$)", name)
-    return int(m.group(1)) if m else -1
 
 
 def restrict_to_seeds(plan: Plan, seeds: set[int]) -> Plan:

@@ -30,6 +30,7 @@ import hashlib
 import json
 import os
 import platform
+import re
 import shutil
 import socket
 import sys
@@ -49,6 +50,12 @@ DAMAGED = "damaged-"  # prefix of the folders that keep damaged files aside
 WORK_DIRS = {"eval": "data", "pretrain": "run", "finetune": "run"}
 # Exit status of a node process that found its node finished by another process meanwhile.
 SERVED = 3
+
+
+def node_seed(name: str) -> int:
+    """The seed in a node's name (``finetune/detect/rnd_alp@rnd/s1`` -> 1); -1 for shared nodes (eval sets)."""
+    m = re.search(r"/s(\d+)(?:/|$)", name)
+    return int(m.group(1)) if m else -1
 
 
 def machine() -> dict:

@@ -524,7 +524,7 @@ def seed_cost_lines(res: Results, cores: int) -> list[str]:
     finished node (as this line once did) priced a half-run seed as a whole one."""
     from collections import Counter
 
-    from alp.reproduce.launch import node_seed  # -1: a node the seeds share (the evaluation sets)
+    from alp.reproduce.node import node_seed  # -1: a node the seeds share (the evaluation sets)
 
     planned = Counter(node_seed(n) for n in res.plan["nodes"])
     done = Counter(node_seed(n) for n in res.nodes)
