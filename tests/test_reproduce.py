@@ -529,7 +529,8 @@ def test_keep_published_leaves_out_published_nodes_unless_an_unpublished_node_re
     for _ in range(2):
         assert sync_node("eval/test", {"key": node.key, "dir": node.dir}, tmp_path / "cache", results, True)
     pub = json.loads((results / "nodes" / "eval__test.json").read_text())
-    assert pub["summary"] == {"x": 1} and pub["reruns"] == [{"finished": "t1", "machine": {}, "same_summary": False}]
+    assert pub["summary"] == {"x": 1} and pub["reruns"] == [{"finished": "t1", "machine": {}, "same_summary": False,
+                                                          "summary": {"x": 2}}]
     err = capsys.readouterr().err
     assert err.count("eval/test reran under its published key") == 1 and "bf16" not in err
 
@@ -538,6 +539,12 @@ def test_keep_published_leaves_out_published_nodes_unless_an_unpublished_node_re
     write_json({**pub, "machine": {"bf16": ["avx512_bf16"]}}, results / "nodes" / "eval__test.json")
     assert sync_node("eval/test", {"key": node.key, "dir": node.dir}, tmp_path / "cache", results, True)
     assert "native bf16 flags: avx512_bf16; this one's: none" in capsys.readouterr().err
+
+    rerun.update(finished="t3", summary={"x": 1})  # a rerun that matched: no copy of the summary, no warning
+    assert sync_node("eval/test", {"key": node.key, "dir": node.dir}, tmp_path / "cache", results, True)
+    last = json.loads((results / "nodes" / "eval__test.json").read_text())["reruns"][-1]
+    assert last == {"finished": "t3", "machine": {"bf16": []}, "same_summary": True}
+    assert "reran under" not in capsys.readouterr().err
     from alp.models.precision import cpu_bf16_flags
     assert N.machine()["bf16"] == cpu_bf16_flags()  # what each node's record now says of its host
 

@@ -77,14 +77,16 @@ def note_rerun(name: str, pub: dict, res: dict | None, published: Path) -> None:
     """Record in a kept published node that this cache reran it (a later session needed its files
     for a node not yet published), and whether the rerun's summary matched. A pretraining that
     reruns differently would pair the new fine-tunes with other data than the published ones, so a
-    mismatch is also said on stderr."""
+    mismatch is also said on stderr, and the rerun's summary is kept in its entry of ``reruns``."""
     from alp.reproduce.node import write_json
 
     if res is None or res.get("finished") in (pub.get("finished"), *[r.get("finished") for r in pub.get("reruns", [])]):
         return  # not rerun here, or recorded already
     same = res.get("summary") == pub.get("summary")
-    pub.setdefault("reruns", []).append({"finished": res.get("finished"), "machine": res.get("machine"),
-                                          "same_summary": same})
+    entry = {"finished": res.get("finished"), "machine": res.get("machine"), "same_summary": same}
+    if not same:  # what the nodes run on the rerun read (its dataset counts, coverage), kept beside the published one
+        entry["summary"] = res.get("summary")
+    pub.setdefault("reruns", []).append(entry)
     write_json(pub, published)
     if not same:
         print(f"alp reproduce: warning: {name} reran under its published key, but its summary differs from the "
