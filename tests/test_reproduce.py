@@ -668,6 +668,44 @@ def test_cost_per_seed_divides_by_the_seeds_that_ran(tmp_path):
             f"10 min. A finished seed costs {total:.0f} min (mean over 1), i.e. at least {total / 2:.0f} min") in text
 
 
+def test_the_report_names_the_nodes_that_read_a_rerun_with_another_summary(tmp_path):
+    """A published pretraining rerun by a later cache to another summary (cpu-long's pretrain/rnd/s1,
+    fp32 then bf16): the report lists it with both hosts, and names the readers that started after
+    the rerun (they read its files), not those that started before it; a matching rerun is not listed."""
+    from alp.reproduce.graph import plan_to_json
+    from alp.reproduce.node import write_json
+    from alp.reproduce.report import build_report, flat
+
+    plan = Planner("smoke", 1, tmp_path / "cache").plan(["T3"], {"scratch", "rnd_alp"})
+    results = tmp_path / "results"
+    (results / "nodes").mkdir(parents=True)
+    write_json(plan_to_json(plan), results / "plan.json")
+    pre = "pretrain/rnd_alp/s0"
+    readers = sorted(n for n, node in plan.nodes.items() if pre in node.deps)
+    assert len(readers) >= 2
+    early, late = readers[0], readers[1]
+
+    def record(name, started, **extra):
+        write_json({"name": name, "kind": name.split("/")[0], "key": plan.nodes[name].key, "summary": {},
+                    "seconds": 1.0, "started": started, "finished": started, "machine": {"host": "h", "cores": 2},
+                    **extra}, results / "nodes" / f"{flat(name)}.json")
+
+    fp32, bf16 = {"host": "a", "cpu": "EPYC", "bf16": []}, {"host": "b", "cpu": "EPYC", "bf16": ["avx512_bf16"]}
+    record(pre, "2026-01-01T00:00:00", machine=fp32, reruns=[
+        {"finished": "2026-01-02T00:00:00", "machine": fp32, "same_summary": True},
+        {"finished": "2026-01-03T00:00:00", "machine": bf16, "same_summary": False, "summary": {"x": 2}}])
+    record(early, "2026-01-02T12:00:00")
+    record(late, "2026-01-03T01:00:00")
+    text = build_report(results)[0].read_text()
+    lines = [x for x in text.splitlines() if x.startswith(f"- {pre}:")]
+    assert lines == [f"- {pre}: published from a (EPYC, no native bf16 (speed.bf16 runs fp32)), finished "
+                     "2026-01-01T00:00:00; rerun on b (EPYC, native bf16: avx512_bf16), finished 2026-01-03T00:00:00, "
+                     f"with another summary. Read the rerun: {late}."]
+    # without the differing rerun there is nothing to say
+    record(pre, "2026-01-01T00:00:00", machine=fp32, reruns=[
+        {"finished": "2026-01-02T00:00:00", "machine": fp32, "same_summary": True}])
+    assert "Reruns with another result" not in build_report(results)[0].read_text()
+
 def test_a_comparison_pairs_the_seeds_both_rows_finished(tmp_path):
     """While seeds land one by one, scratch has seeds 0 and 1 and RND-ALP seed 0 only: the
     comparison is seed 0's paired difference (+10.0), not RND-ALP's mean against scratch's (+20.0),

@@ -552,6 +552,35 @@ def seed_cost_lines(res: Results, cores: int) -> list[str]:
     return [line]
 
 
+def _machine_words(mc: dict) -> str:
+    return f"{mc.get('host')} ({mc.get('cpu')}, {_bf16_words(tuple(mc['bf16']) if isinstance(mc.get('bf16'), list) else None)})"
+
+
+def rerun_lines(res: Results) -> list[str]:
+    """The published nodes that a later cache reran to another summary (``note_rerun``), and which
+    of the nodes that read them started after that rerun, so read its files and not the published
+    ones: a row fine-tuned on both pairs two draws of one pretraining (another CPU's bf16, say)."""
+    lines = []
+    for name, r in res.nodes.items():
+        reruns = sorted(r.get("reruns", []), key=lambda e: str(e.get("finished")))
+        for i, e in enumerate(reruns):
+            if e.get("same_summary", True):
+                continue
+            until = reruns[i + 1]["finished"] if i + 1 < len(reruns) else None
+            readers = [n for n, d in res.plan["nodes"].items() if name in d.get("deps", []) and n in res.nodes
+                       and str(res.nodes[n].get("started")) >= str(e["finished"])
+                       and (until is None or str(res.nodes[n].get("started")) < str(until))]
+            lines.append(f"- {name}: published from {_machine_words(r.get('machine') or {})}, finished "
+                         f"{r.get('finished')}; rerun on {_machine_words(e.get('machine') or {})}, finished "
+                         f"{e['finished']}, with another summary. Read the rerun: "
+                         f"{', '.join(readers) if readers else 'no finished node'}.")
+    if not lines:
+        return []
+    return ["", "Reruns with another result (a session whose cache was gone reran a published node that an "
+                "unfinished node needed; the nodes listed read that rerun, the others the published run; "
+                "each rerun's summary is in its published file, under `reruns`):", "", *lines]
+
+
 def timing_section(res: Results) -> list[str]:
     kinds: dict[str, list[float]] = {}
     cpu: dict[str, list[float]] = {}
@@ -582,6 +611,7 @@ def timing_section(res: Results) -> list[str]:
     lines += ["", "Machines: " + "; ".join(f"{h} ({cpu}, {c} cores{', ' + g if g else ''}, {_bf16_words(b)}): "
                                             f"{n} node(s)" for (h, cpu, c, g, b), n in machines.items())
               if machines else "Machines: —"]
+    lines += rerun_lines(res)
     if res.run:
         lines += ["", f"Last run: {len(res.run.get('executed', []))} nodes run, {len(res.run.get('cached', []))} "
                       f"from the cache, {len(res.run.get('failed', {}))} failed, {len(res.run.get('skipped', []))} "
