@@ -706,6 +706,7 @@ def test_the_report_names_the_nodes_that_read_a_rerun_with_another_summary(tmp_p
         {"finished": "2026-01-02T00:00:00", "machine": fp32, "same_summary": True}])
     assert "Reruns with another result" not in build_report(results)[0].read_text()
 
+
 def test_a_comparison_pairs_the_seeds_both_rows_finished(tmp_path):
     """While seeds land one by one, scratch has seeds 0 and 1 and RND-ALP seed 0 only: the
     comparison is seed 0's paired difference (+10.0), not RND-ALP's mean against scratch's (+20.0),

@@ -552,8 +552,13 @@ def seed_cost_lines(res: Results, cores: int) -> list[str]:
     return [line]
 
 
+def _bf16_flags(mc: dict) -> tuple | None:
+    """A node record's machine's native bf16 flags; None for a record from before they were listed."""
+    return tuple(mc["bf16"]) if isinstance(mc.get("bf16"), list) else None
+
+
 def _machine_words(mc: dict) -> str:
-    return f"{mc.get('host')} ({mc.get('cpu')}, {_bf16_words(tuple(mc['bf16']) if isinstance(mc.get('bf16'), list) else None)})"
+    return f"{mc.get('host')} ({mc.get('cpu')}, {_bf16_words(_bf16_flags(mc))})"
 
 
 def rerun_lines(res: Results) -> list[str]:
@@ -593,8 +598,7 @@ def timing_section(res: Results) -> list[str]:
         mc = r.get("machine", {})
         # The bf16 flags are part of a machine's identity here: hosts of one name and CPU model
         # ("AMD EPYC") differ in them, and with speed.bf16 that changes a pretraining's numbers.
-        bf16 = tuple(mc["bf16"]) if isinstance(mc.get("bf16"), list) else None
-        key = (mc.get("host"), mc.get("cpu"), mc.get("cores"), mc.get("gpu"), bf16)
+        key = (mc.get("host"), mc.get("cpu"), mc.get("cores"), mc.get("gpu"), _bf16_flags(mc))
         machines[key] = machines.get(key, 0) + 1
     lines = [TIMING_HEADING, "", "| part | nodes | wall total (s) | mean wall per node (s) | CPU total (s) |",
              "|---|---|---|---|---|"]
